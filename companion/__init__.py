@@ -1,0 +1,1 @@
+"""The onboard companion process: sources, MAVLink link, telemetry, CLI, app loop."""

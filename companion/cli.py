@@ -1,0 +1,129 @@
+"""The ``companion`` command line.
+
+``companion`` runs the main job (with no ``--source``: the built-in simulated flight);
+``companion sim export`` writes a simulated scenario to files; ``companion sim list`` names
+the scenarios. Errors in options or inputs are one clear line on stderr, never a traceback.
+
+Exit codes: 0 success, 1 runtime failure, 2 bad usage or input, 130 interrupted.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+__all__ = ["main", "EXIT_OK", "EXIT_FAILURE", "EXIT_USAGE", "EXIT_INTERRUPTED"]
+
+EXIT_OK, EXIT_FAILURE, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
+
+
+class UsageError(Exception):
+    """A bad option or input, reported as one line with exit code 2."""
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> None:  # one line, not argparse's usage dump
+        raise UsageError(f"{self.prog}: {message} (see --help)")
+
+
+def _positive_int(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {v}")
+    return v
+
+
+def _nonneg_int(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"must be >= 0, got {v}")
+    return v
+
+
+def _build_parser() -> argparse.ArgumentParser:
+    from sitl.scenarios import names
+
+    p = _Parser(
+        prog="companion",
+        description="UAV companion: detects and tracks moving ground targets from a moving camera.",
+    )
+    p.add_argument(
+        "--source",
+        default=None,
+        help="where frames come from: sim:SCENARIO[?seed=N] (default: sim:pan-convoy, the built-in simulated flight)",
+    )
+    p.add_argument("--max-frames", type=_positive_int, default=None, help="stop after this many frames")
+    sub = p.add_subparsers(dest="command", metavar="COMMAND")
+
+    sim = sub.add_parser("sim", help="simulated aerial world: export scenarios to files")
+    simsub = sim.add_subparsers(dest="sim_command", metavar="SIM_COMMAND", required=True)
+    ex = simsub.add_parser(
+        "export",
+        help="render a scenario to DIR/video.mp4, gt.csv, telemetry.tlog and scenario.json",
+        description="Render a scenario to DIR: video.mp4 (every frame), gt.csv (MOTChallenge ground truth), "
+        "telemetry.tlog (MAVLink 2 ATTITUDE and GLOBAL_POSITION_INT aligned with the frames) and scenario.json.",
+    )
+    ex.add_argument("scenario", choices=names(), metavar="SCENARIO", help=f"one of: {', '.join(names())}")
+    ex.add_argument("--seed", type=_nonneg_int, default=0, help="random seed: textures and small offsets (default 0)")
+    ex.add_argument("--frames", type=_positive_int, default=None, help="number of frames (default: the scenario's own length)")
+    ex.add_argument("--out", type=Path, required=True, help="output directory (created if missing)")
+    simsub.add_parser("list", help="list the scenarios and their lengths")
+    return p
+
+
+def _cmd_sim_export(args: argparse.Namespace) -> int:
+    from sitl.export import Progress, export_scenario
+    from sitl.scenarios import build
+
+    sc = build(args.scenario, seed=args.seed, n_frames=args.frames)
+    progress = Progress(f"rendering {sc.name} (seed {sc.seed})", sc.n_frames)
+    res = export_scenario(sc, args.out, progress)
+    print(f"wrote {res.out_dir}: video.mp4 ({res.n_frames} frames), gt.csv ({res.n_gt_rows} rows), "
+          f"telemetry.tlog ({res.n_tlog_messages} messages), scenario.json")
+    return EXIT_OK
+
+
+def _cmd_sim_list(_: argparse.Namespace) -> int:
+    from sitl import scenarios
+
+    for name in scenarios.names():
+        sc = scenarios.build(name)
+        print(f"{name:12s} {sc.n_frames:5d} frames at {sc.fps:g} fps, {len(sc.vehicles)} vehicles")
+    return EXIT_OK
+
+
+def _cmd_run(args: argparse.Namespace) -> int:
+    from companion.run import run_sim_demo
+
+    return run_sim_demo(args.source or "sim:pan-convoy", max_frames=args.max_frames)
+
+
+def main(argv: list[str] | None = None) -> int:
+    try:
+        args = _build_parser().parse_args(argv)
+        if args.command == "sim":
+            return {"export": _cmd_sim_export, "list": _cmd_sim_list}[args.sim_command](args)
+        return _cmd_run(args)
+    except UsageError as e:
+        print(str(e), file=sys.stderr)
+        return EXIT_USAGE
+    except (ValueError, KeyError) as e:
+        print(f"companion: {e.args[0] if e.args else e}", file=sys.stderr)
+        return EXIT_USAGE
+    except OSError as e:
+        print(f"companion: {e}", file=sys.stderr)
+        return EXIT_FAILURE
+    except KeyboardInterrupt:
+        print("companion: interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,1 @@
+"""The flight record: MCAP topics, writer, reader, review, replay."""

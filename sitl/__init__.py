@@ -1,0 +1,1 @@
+"""Simulation: a synthetic aerial world with ground truth and matching telemetry."""
