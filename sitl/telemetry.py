@@ -15,7 +15,7 @@ import numpy as np
 from sitl.flight import FlightScript, body_rates, uav_state
 from tracking.geometry import geodetic_from_ned
 
-__all__ = ["TelemetryConfig", "AttitudeSample", "PositionSample", "sample_attitude", "sample_position", "write_tlog"]
+__all__ = ["TelemetryConfig", "AttitudeSample", "PositionSample", "sample_attitude", "sample_position", "write_tlog", "telemetry_at_frames"]
 
 
 @dataclass(frozen=True, slots=True)
@@ -26,8 +26,10 @@ class TelemetryConfig:
     position_rate_hz: float = 10.0
     attitude_noise_rad: float = 0.002  # ~0.1 deg, an EKF attitude's short-term jitter
     attitude_bias_rad: tuple[float, float, float] = (0.0, 0.0, 0.0)  # roll, pitch, yaw
-    position_noise_m: float = 0.3  # horizontal, per axis
-    alt_noise_m: float = 0.2
+    # White jitter of the EKF's position output, per axis. GNSS error itself is slow (minutes)
+    # and looks like a bias over a clip: set position_bias_m for that.
+    position_noise_m: float = 0.05
+    alt_noise_m: float = 0.05
     position_bias_m: tuple[float, float, float] = (0.0, 0.0, 0.0)  # north, east, up
     latency_s: float = 0.02  # sample time -> arrival at the companion
 
@@ -65,7 +67,10 @@ class PositionSample:
 
 
 def _times(duration_s: float, rate_hz: float) -> np.ndarray:
-    return np.arange(0.0, duration_s + 1e-9, 1.0 / rate_hz)
+    """Sample times from 0 through the first sample at or after the last frame, so that every
+    frame lies between two samples."""
+    period = 1.0 / rate_hz
+    return np.arange(0.0, duration_s + period - 1e-9, period)
 
 
 def sample_attitude(flight: FlightScript, cfg: TelemetryConfig, duration_s: float, rng: np.random.Generator) -> AttitudeSample:
@@ -151,3 +156,19 @@ def write_tlog(
         for t, _, raw in records:
             f.write(struct.pack(">Q", int(round((start_unix_s + t) * 1e6))) + raw)
     return len(records)
+
+
+def telemetry_at_frames(scenario, seed_offset: int = 404) -> list:
+    """The scenario's (noisy) telemetry interpolated at every frame's capture time.
+
+    Uses the same samples that ``companion sim export`` writes to the tlog (same seed), so a
+    benchmark fed from this sees what a companion reading the log would.
+    """
+    from tracking.prior import interpolate_poses
+
+    rng = np.random.default_rng([scenario.seed, seed_offset])
+    cfg = scenario.telemetry
+    att = sample_attitude(scenario.flight, cfg, scenario.duration_s, rng)
+    pos = sample_position(scenario.flight, cfg, scenario.duration_s, rng)
+    t = np.arange(scenario.n_frames) / scenario.fps
+    return interpolate_poses(t, att.t_s, att.roll_rad, att.pitch_rad, att.yaw_rad, pos.t_s, pos.north_m, pos.east_m, pos.alt_m)

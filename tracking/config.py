@@ -1,0 +1,110 @@
+"""Frozen, validated configs for the tracking stages.
+
+Each parameter carries a one-line trade-off. Defaults follow PAPER.md (the paper, else the
+authors' code) and were measured at 640x480; see the module that uses them for details.
+Errors name the field, its value and the allowed range, so a bad TOML line is easy to find.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+__all__ = ["MotionConfig", "DetectConfig"]
+
+
+def _require(obj: object, name: str, ok: bool, allowed: str) -> None:
+    """Raise ``ValueError("Cls.field must be <allowed>, got <value>")`` unless ``ok``."""
+    if not ok:
+        raise ValueError(f"{type(obj).__name__}.{name} must be {allowed}, got {getattr(obj, name)!r}")
+
+
+def _positive(obj: object, *names: str) -> None:
+    for n in names:
+        _require(obj, n, getattr(obj, n) > 0, "> 0")
+
+
+@dataclass(frozen=True, slots=True)
+class MotionConfig:
+    """Corners, LK and LMedS of the motion-compensation stage (paper §3)."""
+
+    # FAST intensity threshold: lower finds corners on low-contrast cars, but adds noisy corners.
+    fast_threshold: int = 10
+    # Bucket side: smaller cells put more corners on small vehicles, but cost LK time.
+    cell_px: int = 10
+    # Corners kept per cell (strongest first): more densifies textured areas, costs LK time.
+    per_cell: int = 1
+    # Cap on corners (best-per-cell first): bounds the worst-case time, thins coverage beyond it.
+    max_features: int = 1000
+    # LK window: larger tolerates blur and larger residual motion, but smears object boundaries.
+    lk_win_px: int = 9
+    # LK pyramid levels above the base: more follows faster pans, but small cars vanish up top.
+    lk_max_level: int = 3
+    # LK iterations per level: more converges better on large motion, costs time.
+    lk_max_iter: int = 10
+    # Forward-backward bound: tighter rejects more bad tracks, but also real ones on blur.
+    fb_max_px: float = 1.0
+    # Fewest corners to try at all: lower works on bland scenes, but LMedS gets unreliable.
+    min_features: int = 20
+    # Fewest surviving tracks (and LMedS inliers) for an estimate: as min_features.
+    min_tracked: int = 12
+    # Outlier factor k (residual > k*sigma): lower finds slower movers but more false blobs.
+    k_sigma: float = 2.5
+    # Floor on sigma: stops sub-pixel LK noise on a perfect fit from all becoming outliers.
+    min_sigma_px: float = 0.3
+    # Loosest fit accepted (sigma): higher keeps estimates in parallax scenes, and lost-LK garbage.
+    max_sigma_px: float = 3.0
+    # Estimate/prior disagreement bound (mean grid displacement): lower trusts telemetry more.
+    prior_max_disagreement_px: float = 12.0
+    # Share of tracks within the bound of a confident prior needed to veto: lower vetoes more.
+    prior_min_support: float = 0.25
+
+    def __post_init__(self) -> None:
+        _positive(self, "fast_threshold", "cell_px", "per_cell", "max_features", "lk_max_iter",
+                  "fb_max_px", "k_sigma", "prior_max_disagreement_px")
+        _require(self, "lk_win_px", self.lk_win_px >= 3 and self.lk_win_px % 2 == 1, "an odd int >= 3")
+        _require(self, "lk_max_level", self.lk_max_level >= 0, ">= 0")
+        _require(self, "min_features", self.min_features >= 5, ">= 5 (eq. 1 needs n > 4)")
+        _require(self, "min_tracked", 5 <= self.min_tracked <= self.min_features,
+                 f"in [5, min_features={self.min_features}]")
+        _require(self, "min_sigma_px", self.min_sigma_px >= 0, ">= 0")
+        _require(self, "max_sigma_px", self.max_sigma_px > self.min_sigma_px,
+                 f"> min_sigma_px={self.min_sigma_px}")
+        _require(self, "prior_min_support", 0 < self.prior_min_support <= 1, "in (0, 1]")
+
+
+@dataclass(frozen=True, slots=True)
+class DetectConfig:
+    """Outlier clustering, box filters and persistency (paper §3, authors' code)."""
+
+    # DBSCAN radius: larger joins a car's sparse corners, but merges neighbouring cars.
+    eps_px: float = 30.0
+    # DBSCAN min points (also the smallest cluster): higher drops noise, and tiny targets.
+    min_points: int = 2
+    # Weight of residual flow (px/frame) next to position: >0 splits close cars moving apart.
+    flow_weight: float = 0.0
+    # Padding around the members' bounding box: corners sit inside the object's outline.
+    pad_px: float = 2.0
+    # Drop boxes this close to the border: avoids half-visible targets and edge LK errors.
+    border_margin_px: float = 10.0
+    # Narrowest box side kept: lower keeps smaller targets, and more two-point noise.
+    min_size_px: float = 5.0
+    # Largest box side kept: higher keeps big vehicles, and blobs from parallax or bad fits.
+    max_size_px: float = 150.0
+    # Hits within the window to confirm: higher rejects more flukes, but confirms later.
+    confirm_hits: int = 4
+    # Window (frames) for the hit count: longer tolerates gaps in detection.
+    window_frames: int = 6
+    # Consecutive misses before a candidate is dropped: more bridges gaps, keeps ghosts longer.
+    max_misses: int = 3
+    # Largest centre distance for a candidate to match (after carrying by H): vs. mix-ups.
+    match_dist_px: float = 20.0
+
+    def __post_init__(self) -> None:
+        _positive(self, "eps_px", "min_size_px", "confirm_hits", "max_misses", "match_dist_px")
+        _require(self, "min_points", self.min_points >= 1, ">= 1")
+        for n in ("flow_weight", "pad_px", "border_margin_px"):
+            _require(self, n, getattr(self, n) >= 0, ">= 0")
+        _require(self, "max_size_px", self.max_size_px >= self.min_size_px,
+                 f">= min_size_px={self.min_size_px}")
+        _require(self, "window_frames", self.window_frames >= self.confirm_hits,
+                 f">= confirm_hits={self.confirm_hits}")

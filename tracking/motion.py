@@ -1,0 +1,280 @@
+"""Background motion between two frames: FAST corners → pyramidal LK → LMedS homography.
+
+The corners that do not follow the background homography (residual > k·sigma, eq. (1) of the
+paper) are the moving-target candidates that :mod:`tracking.detect` clusters. Pure functions:
+whatever must persist between frames lives in ``Pipeline``.
+
+A telemetry prior (image-prev → image-cur homography, e.g. from
+:func:`tracking.geometry.rotation_homography`) can help in three ways, recorded in
+``MotionEstimate.prior_used``:
+
+* any prior seeds LK's initial flow, so fast pans beyond LK's pyramid reach still converge;
+  if the seeded pass loses most corners while a plain pass keeps more, the image has
+  contradicted the prior and the plain pass is used (``REJECTED``);
+* a *confident* prior vets the estimate: when they disagree by more than
+  ``prior_max_disagreement_px`` and at least ``prior_min_support`` of the tracks agree with the
+  prior, LMedS has locked onto something else (a large moving object, repetitive texture) and
+  the prior replaces it (``VETOED_ESTIMATE_USED_PRIOR``); without such support the image wins
+  (``REJECTED``), so a wrong prior cannot override a well-supported estimate;
+* a *confident* prior stands in when vision gives no estimate (``STOOD_IN``); ``status`` still
+  says why vision failed.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from enum import StrEnum
+
+import cv2
+import numpy as np
+
+from tracking.config import MotionConfig
+from tracking.geometry import apply_homography
+from tracking.types import MotionEstimate
+
+__all__ = [
+    "MotionStatus",
+    "PriorUse",
+    "HomographyPrior",
+    "to_grey",
+    "detect_corners",
+    "track_corners",
+    "robust_sigma",
+    "mean_displacement_px",
+    "estimate_motion",
+]
+
+
+class MotionStatus(StrEnum):
+    """Why vision did or did not produce a homography."""
+
+    OK = "ok"
+    SIZE_MISMATCH = "size_mismatch"
+    TOO_FEW_FEATURES = "too_few_features"
+    TOO_FEW_TRACKED = "too_few_tracked"
+    TOO_FEW_INLIERS = "too_few_inliers"
+    DEGENERATE = "degenerate"
+    POOR_FIT = "poor_fit"
+
+
+class PriorUse(StrEnum):
+    """What the telemetry prior did for this estimate (see the module docstring)."""
+
+    NONE = "none"
+    SEEDED = "seeded"
+    REJECTED = "rejected"
+    VETOED_ESTIMATE_USED_PRIOR = "vetoed_estimate_used_prior"
+    STOOD_IN = "stood_in"
+
+
+@dataclass(frozen=True, slots=True)
+class HomographyPrior:
+    """Image-prev → image-cur homography predicted from telemetry.
+
+    ``confident`` lets it veto and stand in for the vision estimate; otherwise it only seeds LK.
+    """
+
+    H: np.ndarray
+    confident: bool = False
+
+    def __post_init__(self) -> None:
+        if np.shape(self.H) != (3, 3) or not np.all(np.isfinite(self.H)):
+            raise ValueError(f"HomographyPrior.H: expected a finite 3x3 array, got shape {np.shape(self.H)}")
+
+
+def to_grey(image: np.ndarray) -> np.ndarray:
+    """uint8 BGR (h, w, 3) or grey (h, w) → grey (h, w); grey input is returned as is."""
+    if image.dtype != np.uint8 or image.ndim not in (2, 3) or (image.ndim == 3 and image.shape[2] != 3):
+        raise ValueError(f"expected a uint8 (h, w) or (h, w, 3) image, got {image.dtype} {image.shape}")
+    return image if image.ndim == 2 else cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
+
+
+def detect_corners(grey: np.ndarray, config: MotionConfig) -> np.ndarray:
+    """FAST corners spread over the image, (n, 2) float32.
+
+    Keeps the ``per_cell`` strongest per ``cell_px`` square so that strong texture does not
+    starve bland areas (LMedS needs the background to dominate) while each small vehicle still
+    gets a few corners. Over ``max_features``, cell winners go before runners-up and strong
+    before weak, so the cap drops the blandest cells first (rarely those of a contrasted car).
+    """
+    kps = cv2.FastFeatureDetector_create(config.fast_threshold, True).detect(grey)
+    if not kps:
+        return np.zeros((0, 2), np.float32)
+    pts = cv2.KeyPoint_convert(kps)
+    # FAST scores are integers in [0, 255]: one integer sort key = (cell, strongest first).
+    score = np.fromiter((k.response for k in kps), np.float32, len(kps))
+    weak = 255 - np.clip(score, 0, 255).astype(np.int64)
+    col_row = (pts // config.cell_px).astype(np.int64)
+    cell = col_row[:, 1] * (grey.shape[1] // config.cell_px + 1) + col_row[:, 0]
+    order = np.argsort(cell * 256 + weak, kind="stable")
+    c = cell[order]
+    starts = np.flatnonzero(np.r_[True, c[1:] != c[:-1]])
+    rank = np.arange(len(c)) - np.repeat(starts, np.diff(np.r_[starts, len(c)]))
+    sel = rank < config.per_cell
+    keep = order[sel]
+    if len(keep) > config.max_features:
+        keep = keep[np.argsort(rank[sel] * 256 + weak[keep], kind="stable")[: config.max_features]]
+    return np.ascontiguousarray(pts[keep])
+
+
+def track_corners(
+    grey_prev: np.ndarray,
+    grey_cur: np.ndarray,
+    pts_prev_px: np.ndarray,
+    config: MotionConfig,
+    guess_cur_px: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """LK forward, then backward; keep tracks that return within ``fb_max_px``.
+
+    ``guess_cur_px`` seeds the forward pass (OPTFLOW_USE_INITIAL_FLOW); the backward pass is
+    seeded with the same displacement reversed, so a large seeded pan is checked fairly.
+    Returns the surviving ``(pts_prev_px, pts_cur_px)``.
+    """
+    p0 = pts_prev_px.reshape(-1, 1, 2)
+    kw = dict(
+        winSize=(config.lk_win_px, config.lk_win_px),
+        maxLevel=config.lk_max_level,
+        criteria=(cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, config.lk_max_iter, 0.03),
+        flags=cv2.OPTFLOW_USE_INITIAL_FLOW,
+    )
+    seed = p0.copy() if guess_cur_px is None else guess_cur_px.reshape(-1, 1, 2).astype(np.float32)
+    p1, st1, _ = cv2.calcOpticalFlowPyrLK(grey_prev, grey_cur, p0, seed, **kw)
+    back = (p1 - (seed - p0)).astype(np.float32)
+    p0b, st2, _ = cv2.calcOpticalFlowPyrLK(grey_cur, grey_prev, p1, back, **kw)
+    fb = np.linalg.norm((p0b - p0).reshape(-1, 2), axis=1)
+    good = (st1.ravel() == 1) & (st2.ravel() == 1) & (fb < config.fb_max_px)
+    return pts_prev_px[good], p1.reshape(-1, 2)[good]
+
+
+def robust_sigma(residual_px: np.ndarray) -> float:
+    """Eq. (1): ``1.4826 (1 + 5/(n − 4)) sqrt(median(r²))``; NaN for n ≤ 4."""
+    n = len(residual_px)
+    if n <= 4:
+        return float("nan")
+    return float(1.4826 * (1.0 + 5.0 / (n - 4)) * np.sqrt(np.median(np.square(residual_px))))
+
+
+def mean_displacement_px(h_a: np.ndarray, h_b: np.ndarray, image_size: tuple[int, int]) -> float:
+    """Mean distance between where two homographies send a 3x3 grid over a (w, h) image."""
+    w, h = image_size
+    gx, gy = np.meshgrid([0.0, w / 2, w], [0.0, h / 2, h])
+    grid = np.column_stack([gx.ravel(), gy.ravel()])
+    d = np.linalg.norm(apply_homography(h_a, grid) - apply_homography(h_b, grid), axis=1)
+    return float(np.mean(d)) if np.all(np.isfinite(d)) else float("inf")
+
+
+def _plausible(h: np.ndarray | None, image_size: tuple[int, int]) -> bool:
+    """Finite, orientation-preserving, and the image keeps between 1/4 and 4 times its area."""
+    if h is None or not np.all(np.isfinite(h)) or abs(h[2, 2]) < 1e-12:
+        return False
+    w, hh = image_size
+    q = apply_homography(h, np.array([[0.0, 0.0], [w, 0.0], [w, hh], [0.0, hh]]))
+    if not np.all(np.isfinite(q)):
+        return False
+    x, y = q[:, 0], q[:, 1]
+    area = 0.5 * float(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1)))
+    return 0.25 <= area / (w * hh) <= 4.0
+
+
+_Judged = tuple[np.ndarray, float, np.ndarray]
+
+
+def _judge(
+    h: np.ndarray, p0: np.ndarray, p1: np.ndarray, config: MotionConfig, background: np.ndarray | None = None
+) -> _Judged:
+    """Residuals under ``h``, robust sigma (floored) and the outlier mask.
+
+    ``background`` picks the points sigma is estimated on (default: all, as in eq. (1)).
+    """
+    residual = np.linalg.norm(apply_homography(h, p0) - p1, axis=1)
+    sigma = robust_sigma(residual if background is None else residual[background])
+    if np.isnan(sigma):
+        return residual, sigma, np.zeros(len(p0), bool)
+    sigma = max(sigma, config.min_sigma_px)
+    return residual, sigma, residual > config.k_sigma * sigma
+
+
+def _result(
+    h: np.ndarray | None,
+    n_features: int,
+    p0: np.ndarray,
+    p1: np.ndarray,
+    prior_used: PriorUse,
+    status: MotionStatus,
+    config: MotionConfig,
+    judged: _Judged | None = None,
+) -> MotionEstimate:
+    p0 = np.asarray(p0, np.float64).reshape(-1, 2)
+    p1 = np.asarray(p1, np.float64).reshape(-1, 2)
+    if h is None:
+        residual, sigma, outlier = np.full(len(p0), np.nan), float("nan"), np.zeros(len(p0), bool)
+    else:
+        residual, sigma, outlier = judged if judged is not None else _judge(h, p0, p1, config)
+    return MotionEstimate(
+        H=h, n_features=n_features, n_inliers=int(np.count_nonzero(~outlier)) if h is not None else 0,
+        points_prev_px=p0, points_cur_px=p1, residual_px=residual, outlier_mask=outlier,
+        sigma_px=sigma, prior_used=prior_used, status=status, ok=h is not None,
+    )
+
+
+def estimate_motion(
+    prev_image: np.ndarray,
+    cur_image: np.ndarray,
+    config: MotionConfig,
+    prior: HomographyPrior | None = None,
+) -> MotionEstimate:
+    """Background homography prev → cur with its residuals and outliers.
+
+    Never raises on content (blank, textureless, different sizes): those come back as a
+    ``status`` with ``ok=False`` (or a confident prior standing in). Raises ``ValueError`` only
+    for images that are not uint8 grey/BGR.
+    """
+    g0, g1 = to_grey(prev_image), to_grey(cur_image)
+    none2 = np.zeros((0, 2))
+    use = PriorUse.NONE if prior is None else PriorUse.SEEDED
+
+    def fail(status: MotionStatus, n_feat: int, p0: np.ndarray, p1: np.ndarray) -> MotionEstimate:
+        if prior is not None and prior.confident and status != MotionStatus.SIZE_MISMATCH:
+            return _result(np.asarray(prior.H, float), n_feat, p0, p1, PriorUse.STOOD_IN, status, config)
+        return _result(None, n_feat, p0, p1, use, status, config)
+
+    if g0.shape != g1.shape:
+        return fail(MotionStatus.SIZE_MISMATCH, 0, none2, none2)
+    size = (g0.shape[1], g0.shape[0])
+    pts = detect_corners(g0, config)
+    n_feat = len(pts)
+    if n_feat < config.min_features:
+        return fail(MotionStatus.TOO_FEW_FEATURES, n_feat, none2, none2)
+
+    if prior is None:
+        p0, p1 = track_corners(g0, g1, pts, config)
+    else:
+        p0, p1 = track_corners(g0, g1, pts, config, apply_homography(prior.H, pts))
+        if len(p0) < n_feat // 2:  # the seed lost most corners: does the image disagree?
+            q0, q1 = track_corners(g0, g1, pts, config)
+            if len(q0) > len(p0):
+                p0, p1, use = q0, q1, PriorUse.REJECTED
+    if len(p0) < config.min_tracked:
+        return fail(MotionStatus.TOO_FEW_TRACKED, n_feat, p0, p1)
+
+    h, _ = cv2.findHomography(p0, p1, cv2.LMEDS)
+    if not _plausible(h, size):
+        return fail(MotionStatus.DEGENERATE, n_feat, p0, p1)
+    h = h / h[2, 2]
+    judged = _judge(h, p0, p1, config)
+    if np.count_nonzero(~judged[2]) < config.min_tracked:
+        return fail(MotionStatus.TOO_FEW_INLIERS, n_feat, p0, p1)
+    if judged[1] > config.max_sigma_px:
+        return fail(MotionStatus.POOR_FIT, n_feat, p0, p1)
+
+    if prior is not None and prior.confident and use == PriorUse.SEEDED:
+        bound = config.prior_max_disagreement_px
+        if mean_displacement_px(h, prior.H, size) > bound:
+            fits_prior = np.linalg.norm(apply_homography(prior.H, p0) - p1, axis=1) <= bound
+            if np.mean(fits_prior) >= config.prior_min_support:
+                # LMedS followed something else; sigma comes from the prior's background.
+                h, use = np.asarray(prior.H, float), PriorUse.VETOED_ESTIMATE_USED_PRIOR
+                judged = _judge(h, p0, p1, config, fits_prior)
+            else:
+                use = PriorUse.REJECTED
+    return _result(h, n_feat, p0, p1, use, MotionStatus.OK, config, judged)
