@@ -47,22 +47,49 @@ def parse_sim_uri(uri: str) -> SimSource:
 
 
 def run_sim_demo(uri: str, max_frames: int | None = None, out=sys.stdout) -> int:
+    """Fly a simulated scenario through the pipeline with the telemetry prior; print a summary."""
+    import numpy as np
+
     from sitl.export import Progress
     from sitl.render import Simulator
     from sitl.scenarios import build
+    from sitl.telemetry import telemetry_at_frames
+    from tracking.geometry import iou_matrix
+    from tracking.motion import HomographyPrior
+    from tracking.pipeline import Pipeline
+    from tracking.prior import homography_prior
+    from tracking.types import Frame
 
     src = parse_sim_uri(uri)
     sc = build(src.scenario, seed=src.seed)
     n = min(sc.n_frames, max_frames) if max_frames else sc.n_frames
     sim = Simulator(sc)
+    tel = telemetry_at_frames(sc)
+    r_bc = sc.flight.mount.r_body_from_cam()
+    pipeline = Pipeline()
     progress = Progress(f"flying sim:{sc.name}", n)
     t0 = time.monotonic()
-    in_view = 0
+    n_ok = n_det = n_hit = n_targets = 0
+    ms = []
     for k in range(n):
         f = sim.render(k)
-        in_view += int(f.truth.in_view.sum())
+        prior = HomographyPrior(homography_prior(sim.k, r_bc, tel[k - 1], tel[k]), confident=True) if k else None
+        res = pipeline.step(Frame(k, f.t_ns, f.image_bgr), prior)
+        ms.append(res.timings_ms["total"])
+        n_ok += bool(res.motion is not None and res.motion.ok)
+        t = f.truth
+        targets = t.xywh_px[t.in_view & t.moving & (t.visibility >= 0.5)]
+        n_targets += len(targets)
+        n_det += len(res.detections)
+        if len(targets) and len(res.detections):
+            n_hit += int(np.sum(iou_matrix(targets, res.detections.xywh_px).max(axis=1) >= 0.3))
         progress.update(k + 1)
     dt = time.monotonic() - t0
-    print(f"sim:{sc.name} seed {sc.seed}: {n} frames in {dt:.1f} s ({n / max(dt, 1e-9):.0f} fps), "
-          f"{len(sc.vehicles)} vehicles, {in_view / n:.1f} in view per frame", file=out)
+    print(
+        f"sim:{sc.name} seed {sc.seed}: {n} frames in {dt:.1f} s including rendering; "
+        f"pipeline {np.median(ms):.1f} ms/frame (median)\n"
+        f"  motion estimated in {n_ok}/{max(n - 1, 1)} frame pairs; {n_det / n:.1f} detections per frame; "
+        f"{n_hit}/{n_targets} visible moving vehicle-frames covered by a detection (IoU >= 0.3)",
+        file=out,
+    )
     return 0

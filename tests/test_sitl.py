@@ -281,3 +281,13 @@ def test_bad_options_are_one_clear_line(args: list[str], needle: str) -> None:
     r = subprocess.run([sys.executable, "-m", "companion.cli", *args], capture_output=True, text=True, timeout=60)
     assert r.returncode == 2
     assert needle in r.stderr and len(r.stderr.strip().splitlines()) == 1 and "Traceback" not in r.stderr
+
+
+def test_exported_ground_truth_scores_perfectly_against_itself(exported: Path) -> None:
+    from bench.score import score_files
+
+    r = score_files(exported / "gt.csv", exported / "gt.csv")
+    assert r["format"] == "mot"
+    assert (r["mota"], r["idf1"], r["id_switches"]) == (1.0, 1.0, 0)
+    gt = np.loadtxt(exported / "gt.csv", delimiter=",", ndmin=2)
+    assert r["num_gt_ids"] == len(np.unique(gt[gt[:, 6] == 1][:, 1])) >= 1
