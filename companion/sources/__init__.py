@@ -1,0 +1,206 @@
+"""Frame sources opened by URI: ``file:PATH``, ``images:DIR`` or ``images:DIR/%06d.jpg``, ``sim:SCENARIO``.
+
+Every source yields :class:`tracking.types.Frame` values in source order with a capture time
+(``t_ns``, the source's own monotonic clock: container timestamps for video, index / fps for
+image sequences and the simulation). Offline sources deliver every frame; the end of the
+input ends the iteration cleanly. An unknown or unopenable source raises :class:`SourceError`
+with the URI and the reason: never a silent fallback.
+"""
+
+from __future__ import annotations
+
+import glob
+import os
+import re
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Iterator
+from urllib.parse import parse_qs
+
+import cv2
+import numpy as np
+
+from tracking.types import Frame
+
+__all__ = ["SourceError", "SourceInfo", "Source", "open_source", "parse_resize"]
+
+_IMAGE_EXT = (".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".pgm", ".ppm")
+
+
+class SourceError(Exception):
+    """A source that cannot be opened or read; ``str()`` is one line naming the URI and why."""
+
+    def __init__(self, uri: str, reason: str) -> None:
+        super().__init__(f"source {uri!r}: {reason}")
+        self.uri, self.reason = uri, reason
+
+
+@dataclass(frozen=True, slots=True)
+class SourceInfo:
+    uri: str
+    kind: str
+    fps: float
+    n_frames: int | None  # None when unknown (live sources)
+    size_px: tuple[int, int]  # (width, height) delivered, after any resize
+
+
+def parse_resize(text: str | None) -> tuple[int, int] | None:
+    """``"640x480"`` -> (640, 480); ValueError with the reason otherwise."""
+    if text is None:
+        return None
+    m = re.fullmatch(r"\s*(\d+)\s*[xX]\s*(\d+)\s*", text)
+    if not m:
+        raise ValueError(f"--resize expects WxH such as 640x480, got {text!r}")
+    w, h = int(m.group(1)), int(m.group(2))
+    if not (16 <= w <= 8192 and 16 <= h <= 8192):
+        raise ValueError(f"--resize: width and height must be in [16, 8192], got {w}x{h}")
+    return w, h
+
+
+class Source:
+    """An iterable of Frames with :attr:`info`; use as a context manager to release it."""
+
+    def __init__(self, info: SourceInfo, frames: Iterator[Frame], close=lambda: None) -> None:
+        self.info = info
+        self._frames = frames
+        self._close = close
+
+    def __iter__(self) -> Iterator[Frame]:
+        return self._frames
+
+    def close(self) -> None:
+        self._close()
+
+    def __enter__(self) -> "Source":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def _resized(img: np.ndarray, size: tuple[int, int] | None) -> np.ndarray:
+    if size is None or (img.shape[1], img.shape[0]) == size:
+        return img
+    return cv2.resize(img, size, interpolation=cv2.INTER_AREA if img.shape[1] > size[0] else cv2.INTER_LINEAR)
+
+
+def _query(uri: str, body: str, allowed: set[str]) -> tuple[str, dict[str, str]]:
+    path, _, q = body.partition("?")
+    params = {k: v[-1] for k, v in parse_qs(q, keep_blank_values=True).items()} if q else {}
+    unknown = set(params) - allowed
+    if unknown:
+        raise SourceError(uri, f"unknown option(s) {', '.join(sorted(unknown))}; allowed: {', '.join(sorted(allowed)) or 'none'}")
+    return path, params
+
+
+def _float_param(uri: str, params: dict[str, str], name: str, default: float, lo: float, hi: float) -> float:
+    if name not in params:
+        return default
+    try:
+        v = float(params[name])
+    except ValueError:
+        raise SourceError(uri, f"{name} must be a number, got {params[name]!r}") from None
+    if not lo <= v <= hi:
+        raise SourceError(uri, f"{name} must be in [{lo:g}, {hi:g}], got {v:g}")
+    return v
+
+
+def _open_file(uri: str, body: str, size: tuple[int, int] | None) -> Source:
+    path = Path(body)
+    if not path.is_file():
+        raise SourceError(uri, "no such file")
+    cap = cv2.VideoCapture(str(path))
+    if not cap.isOpened():
+        raise SourceError(uri, "cannot be opened as a video (unknown format or corrupt)")
+    ok, first = cap.read()
+    if not ok or first is None:
+        cap.release()
+        raise SourceError(uri, "contains no decodable frame (corrupt or empty video)")
+    fps = cap.get(cv2.CAP_PROP_FPS)
+    fps = fps if np.isfinite(fps) and 0 < fps < 1000 else 25.0
+    n = int(cap.get(cv2.CAP_PROP_FRAME_COUNT)) or None
+    out_size = size or (first.shape[1], first.shape[0])
+
+    def frames() -> Iterator[Frame]:
+        img, k = first, 0
+        while img is not None:
+            t_ns = int(round(k * 1e9 / fps))  # container times are unreliable in some files
+            yield Frame(k, t_ns, _resized(img, size))
+            k += 1
+            ok, img = cap.read()
+            if not ok:
+                img = None
+
+    return Source(SourceInfo(uri, "file", fps, n, out_size), frames(), cap.release)
+
+
+def _image_paths(uri: str, spec: str) -> list[Path]:
+    """A directory's images in name order, or a printf pattern's files in number order."""
+    if "%" in spec:
+        m = re.search(r"%0?\d*d", spec)
+        if m is None or "%" in spec[: m.start()] + spec[m.end():]:
+            raise SourceError(uri, f"bad printf pattern {spec!r}; use one %d or %0Nd, e.g. DIR/%06d.jpg")
+        rx = re.compile(re.escape(spec[: m.start()]) + r"(\d+)" + re.escape(spec[m.end():]))
+        found = []
+        for p in glob.glob(glob.escape(spec[: m.start()]) + "*" + glob.escape(spec[m.end():])):
+            hit = rx.fullmatch(p)
+            if hit:
+                found.append((int(hit.group(1)), Path(p)))
+        return [p for _, p in sorted(found)]
+    d = Path(spec)
+    if not d.is_dir():
+        raise SourceError(uri, "no such directory")
+    return sorted(p for p in d.iterdir() if p.suffix.lower() in _IMAGE_EXT)
+
+
+def _open_images(uri: str, body: str, size: tuple[int, int] | None) -> Source:
+    spec, params = _query(uri, body, {"fps"})
+    fps = _float_param(uri, params, "fps", 25.0, 0.1, 1000.0)
+    paths = _image_paths(uri, spec)
+    if not paths:
+        raise SourceError(uri, "no images found")
+    first = cv2.imread(str(paths[0]), cv2.IMREAD_COLOR)
+    if first is None:
+        raise SourceError(uri, f"cannot decode {paths[0].name}")
+    out_size = size or (first.shape[1], first.shape[0])
+
+    def frames() -> Iterator[Frame]:
+        for k, p in enumerate(paths):
+            img = first if k == 0 else cv2.imread(str(p), cv2.IMREAD_COLOR)
+            if img is None:
+                raise SourceError(uri, f"cannot decode {p.name} (frame {k + 1})")
+            yield Frame(k, int(round(k * 1e9 / fps)), _resized(img, size))
+
+    return Source(SourceInfo(uri, "images", fps, len(paths), out_size), frames())
+
+
+def _open_sim(uri: str, body: str, size: tuple[int, int] | None) -> Source:
+    from sitl.render import Simulator
+    from sitl.scenarios import build, names
+
+    name, params = _query(uri, body, {"seed", "frames"})
+    if name not in names():
+        raise SourceError(uri, f"unknown scenario {name!r}; choose one of {', '.join(names())}")
+    seed = int(_float_param(uri, params, "seed", 0, 0, 2**31 - 1))
+    n = int(_float_param(uri, params, "frames", 0, 1, 10**6)) or None
+    sim = Simulator(build(name, seed=seed, n_frames=n))
+    sc = sim.scenario
+    out_size = size or (sc.width_px, sc.height_px)
+
+    def frames() -> Iterator[Frame]:
+        for k in range(sc.n_frames):
+            f = sim.render(k)
+            yield Frame(k, f.t_ns, _resized(f.image_bgr, size))
+
+    return Source(SourceInfo(uri, "sim", sc.fps, sc.n_frames, out_size), frames())
+
+
+def open_source(uri: str, resize: tuple[int, int] | None = None) -> Source:
+    """Open a source by URI; raises SourceError naming the URI and the reason."""
+    scheme, sep, body = uri.partition(":")
+    if not sep or not body:
+        raise SourceError(uri, "expected SCHEME:WHAT, e.g. file:video.mp4, images:DIR, sim:pan-convoy")
+    openers = {"file": _open_file, "images": _open_images, "sim": _open_sim}
+    if scheme not in openers:
+        raise SourceError(uri, f"unknown scheme {scheme!r}; supported: {', '.join(openers)}")
+    return openers[scheme](uri, os.path.expanduser(body) if scheme != "sim" else body, resize)
