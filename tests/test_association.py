@@ -1,0 +1,119 @@
+"""Overlap-rate flags (Algorithm 1) and their resolution into track actions."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from tracking.association import DetStatus, Flag, TrackAction, associate, overlap_flags
+from tracking.geometry import overlap_ratios
+from tracking.track_config import AssociationConfig
+
+CFG = AssociationConfig()
+
+
+def run(dets: list, trks: list, cfg: AssociationConfig = CFG):
+    return associate(np.array(dets, float).reshape(-1, 4), np.array(trks, float).reshape(-1, 4), cfg)
+
+
+def test_object_corrects_the_track() -> None:
+    a = run([(12, 10, 20, 20)], [(10, 10, 20, 20)])  # R_D = R_T = 18/20 = 0.9
+    assert a.flags.tolist() == [[Flag.OBJECT]]
+    assert a.track_action.tolist() == [TrackAction.CORRECT] and a.track_det.tolist() == [0]
+    assert a.det_status.tolist() == [DetStatus.USED] and a.new_dets.size == 0
+
+
+def test_split_keeps_the_largest_fragment_and_suppresses_the_rest() -> None:
+    # Track 40x20; fragments 18x20 (R_T 0.45) and 14x20 (R_T 0.35), both fully inside (R_D 1).
+    a = run([(22, 0, 14, 20), (0, 0, 18, 20)], [(0, 0, 40, 20)])
+    assert a.flags.tolist() == [[Flag.SPLIT, Flag.SPLIT]]
+    assert a.track_action.tolist() == [TrackAction.SPLIT] and a.track_det.tolist() == [1]
+    assert a.det_status.tolist() == [DetStatus.SUPPRESSED, DetStatus.USED]
+    assert a.new_dets.size == 0 and a.suppressed_dets.tolist() == [0]
+
+
+def test_merge_of_two_tracks_corrects_neither() -> None:
+    # One blob over two cars: each track lies inside (R_T 1), the blob is 840 px^2 (R_D 0.48).
+    a = run([(0, 0, 42, 20)], [(0, 0, 20, 20), (22, 0, 20, 20)])
+    assert a.flags.tolist() == [[Flag.MERGE], [Flag.MERGE]]
+    assert a.track_action.tolist() == [TrackAction.MERGE, TrackAction.MERGE]
+    assert a.track_det.tolist() == [0, 0]
+    assert a.det_status.tolist() == [DetStatus.SUPPRESSED] and a.new_dets.size == 0
+
+
+def test_unrelated_detection_is_a_new_candidate_and_the_track_coasts() -> None:
+    a = run([(200, 200, 20, 20)], [(0, 0, 20, 20)])
+    assert a.flags.tolist() == [[Flag.NA]]
+    assert a.track_action.tolist() == [TrackAction.COAST] and a.track_det.tolist() == [-1]
+    assert a.new_dets.tolist() == [0]
+
+
+def test_object_conflict_goes_to_the_highest_iou() -> None:
+    # IoU with track 0 = 380/420, with track 1 = 360/440: both Object, track 0 wins.
+    a = run([(1, 0, 20, 20)], [(3, 0, 20, 20), (0, 0, 20, 20)])
+    assert (a.flags == Flag.OBJECT).all()
+    assert a.track_action.tolist() == [TrackAction.COAST, TrackAction.CORRECT]
+    assert a.track_det.tolist() == [-1, 0]
+
+
+def test_object_loser_is_suppressed_not_born() -> None:
+    # Two near-identical blobs on one track: the better one corrects, the other is a duplicate.
+    a = run([(0, 0, 20, 20), (1, 0, 20, 20)], [(0, 0, 20, 20)])
+    assert a.track_det.tolist() == [0]
+    assert a.det_status.tolist() == [DetStatus.USED, DetStatus.SUPPRESSED]
+
+
+def test_lone_split_or_merge_is_a_resize_unless_disabled() -> None:
+    shrunk, grown = [(5, 5, 10, 10)], [(-5, -5, 30, 30)]
+    for det, flag in ((shrunk, Flag.SPLIT), (grown, Flag.MERGE)):
+        a = run(det, [(0, 0, 20, 20)])
+        assert a.flags.tolist() == [[flag]]
+        assert a.track_action.tolist() == [TrackAction.RESIZE] and a.det_status.tolist() == [DetStatus.USED]
+        paper = run(det, [(0, 0, 20, 20)], AssociationConfig(lone_as_resize=False))
+        assert paper.track_action.tolist() == [TrackAction(int(flag) + 1)]  # SPLIT or MERGE action
+        assert paper.new_dets.size == 0
+
+
+def test_weak_overlap_is_na_and_optionally_blocks_birth() -> None:
+    det, trk = [(10, 0, 20, 20)], [(0, 0, 20, 20)]  # R_D = R_T = 0.5
+    a = run(det, trk)
+    assert a.flags.tolist() == [[Flag.WEAK]]
+    assert a.track_action.tolist() == [TrackAction.COAST] and a.new_dets.tolist() == [0]
+    b = run(det, trk, AssociationConfig(weak_blocks_birth=True))
+    assert b.new_dets.size == 0 and b.suppressed_dets.tolist() == [0]
+
+
+def test_threshold_equality_counts_as_high() -> None:
+    r = np.array([[0.7, 0.7, 0.69]])
+    assert overlap_flags(r, np.array([[0.7, 0.69, 0.7]]), 0.7).tolist() == [[Flag.OBJECT, Flag.SPLIT, Flag.MERGE]]
+
+
+@pytest.mark.parametrize("n_d, n_t", [(0, 0), (0, 3), (2, 0)])
+def test_empty_sides(n_d: int, n_t: int) -> None:
+    a = run([(0, 0, 10, 10)] * n_d, [(0, 0, 10, 10)] * n_t)
+    assert a.flags.shape == (n_t, n_d)
+    assert a.track_action.tolist() == [TrackAction.COAST] * n_t
+    assert a.new_dets.tolist() == list(range(n_d if n_t == 0 else 0))
+
+
+box = st.tuples(st.floats(-50, 150), st.floats(-50, 150), st.floats(0, 80), st.floats(0, 80))
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.lists(box, max_size=6), st.lists(box, max_size=6), st.floats(0.05, 0.95))
+def test_resolution_invariants(dets: list, trks: list, th: float) -> None:
+    d, t = np.array(dets, float).reshape(-1, 4), np.array(trks, float).reshape(-1, 4)
+    r_d, r_t = overlap_ratios(d, t)
+    assert ((0 <= r_d) & (r_d <= 1) & (0 <= r_t) & (r_t <= 1)).all()
+    a = associate(d, t, AssociationConfig(overlap_th=th))
+    assert ((a.flags == Flag.OBJECT) == ((r_d >= th) & (r_t >= th))).all()
+    users = a.track_det[np.isin(a.track_action, [TrackAction.CORRECT, TrackAction.RESIZE, TrackAction.SPLIT])]
+    assert len(set(users.tolist())) == len(users)  # a detection serves at most one track
+    assert sorted(users.tolist()) == np.flatnonzero(a.det_status == DetStatus.USED).tolist()
+    assert ((a.track_det >= 0) == (a.track_action != TrackAction.COAST)).all()
+    claimed = np.isin(a.flags, [Flag.OBJECT, Flag.SPLIT, Flag.MERGE]).any(axis=0)
+    assert not claimed[a.new_dets].any()  # nothing is born inside or around a track
+    corrected = a.track_action == TrackAction.CORRECT
+    assert (a.flags[corrected, a.track_det[corrected]] == Flag.OBJECT).all()

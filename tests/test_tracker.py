@@ -1,0 +1,204 @@
+"""Track lifecycle under constructed detection streams."""
+
+from __future__ import annotations
+
+import itertools
+import re
+
+import numpy as np
+import pytest
+
+from tracking.association import TrackAction
+from tracking.geometry import iou_matrix
+from tracking.track_config import AssociationConfig, TrackerConfig
+from tracking.tracker import Track, Tracker, TrackState, next_state
+from tracking.types import Detections
+
+SIZE = (640, 480)
+DT = 1.0 / 30.0
+T, C, K, R = TrackState.TENTATIVE, TrackState.CONFIRMED, TrackState.COASTING, TrackState.REMOVED
+
+
+def dets(*boxes: tuple[float, float, float, float]) -> Detections:
+    b = np.array(boxes, float).reshape(-1, 4)
+    return Detections(b, np.ones(len(b)), np.full(len(b), 5))
+
+
+def shift(dx: float, dy: float) -> np.ndarray:
+    return np.array([[1.0, 0.0, dx], [0.0, 1.0, dy], [0.0, 0.0, 1.0]])
+
+
+def test_birth_confirmation_coasting_and_timeout() -> None:
+    trk = Tracker(TrackerConfig(max_coast_s=0.35, max_coast_frames=100))
+    (a,) = trk.update(dets((100, 100, 20, 20)), None, 0.1, SIZE)
+    assert (a.id, a.state, a.hits, a.age_frames, a.misses) == (1, T, 1, 1, 0)
+    assert a.xywh_px == (100, 100, 20, 20) and a.velocity_px_s == (0, 0)
+    (a,) = trk.update(dets((101, 100, 20, 20)), shift(0, 0), 0.1, SIZE)
+    assert (a.state, a.hits, a.action) == (C, 2, TrackAction.CORRECT)
+    states = [trk.update(dets(), None, 0.1, SIZE) for _ in range(4)]
+    assert [s[0].state for s in states[:3]] == [K, K, K]
+    assert [s[0].misses for s in states[:3]] == [1, 2, 3]
+    assert states[2][0].coast_s == pytest.approx(0.3) and states[2][0].confidence == pytest.approx(0.0)
+    assert states[3] == () and [(r.id, r.state) for r in trk.removed] == [(1, R)]  # 0.4 s > 0.35 s
+
+
+def test_frame_limit_and_reacquisition_keep_the_id() -> None:
+    trk = Tracker(TrackerConfig(max_coast_s=10.0, max_coast_frames=3))
+    box = (200, 200, 20, 20)
+    for _ in range(2):
+        trk.update(dets(box), None, DT, SIZE)
+    for _ in range(3):
+        (a,) = trk.update(dets(), None, DT, SIZE)
+    assert a.state is K
+    (a,) = trk.update(dets(box), None, DT, SIZE)  # back after 3 misses: same track
+    assert (a.id, a.state, a.misses) == (1, C, 0)
+    for _ in range(3):
+        trk.update(dets(), None, DT, SIZE)
+    assert trk.update(dets(), None, DT, SIZE) == ()  # 4 misses > 3
+
+
+def test_unconfirmed_tentative_track_is_dropped() -> None:
+    trk = Tracker(TrackerConfig(confirm_hits=2, window_frames=3))
+    trk.update(dets((50, 50, 20, 20)), None, DT, SIZE)
+    assert trk.update(dets(), None, DT, SIZE)[0].state is T
+    assert trk.update(dets(), None, DT, SIZE) == ()
+    assert trk.removed[0].hits == 1
+
+
+def test_leaving_the_view_removes_before_the_timeout() -> None:
+    trk = Tracker(TrackerConfig(max_coast_s=5.0, max_coast_frames=1000, exit_margin_px=5.0))
+    for k in range(8):  # moving right at 4 px/frame (120 px/s), seen until near the border
+        out = trk.update(dets((590.0 + 4 * k, 200, 20, 20)), None, DT, SIZE)
+    assert out[0].state is C and out[0].velocity_px_s[0] == pytest.approx(120, rel=0.1)
+    coasting = []
+    while out := trk.update(dets(), None, DT, SIZE):
+        coasting.append(out[0].xywh_px[0] + 10)
+    # last seen centroid ~628; coasting on ~4 px/frame it passes 640 + 5 within ~5 frames, not 5 s
+    assert 2 <= len(coasting) <= 5 and max(coasting) <= 645 < trk.removed[0].xywh_px[0] + 10
+    assert trk.removed[0].state is R
+
+
+def test_ids_are_never_reused_and_come_from_the_injected_counter() -> None:
+    trk = Tracker(TrackerConfig(), ids=itertools.count(100))
+    box = (300, 300, 20, 20)
+    seen = []
+    for _ in range(3):
+        for _ in range(2):
+            seen += [t.id for t in trk.update(dets(box), None, DT, SIZE)]
+        while trk.update(dets(), None, 0.5, SIZE):
+            pass
+    assert sorted(set(seen)) == [100, 101, 102]
+
+
+def test_merge_coasts_both_and_separation_restores_them() -> None:
+    trk = Tracker(TrackerConfig())
+    a_box, b_box = (100, 100, 20, 20), (122, 100, 20, 20)
+    for _ in range(2):
+        trk.update(dets(a_box, b_box), None, DT, SIZE)
+    out = trk.update(dets((100, 100, 42, 20)), None, DT, SIZE)
+    assert [(t.id, t.state, t.action) for t in out] == [(1, K, TrackAction.MERGE), (2, K, TrackAction.MERGE)]
+    out = trk.update(dets(a_box, b_box), None, DT, SIZE)
+    assert [(t.id, t.state) for t in out] == [(1, C), (2, C)]
+
+
+def test_split_keeps_the_track_and_spawns_nothing() -> None:
+    trk = Tracker(TrackerConfig())
+    for _ in range(2):
+        trk.update(dets((100, 100, 40, 20)), None, DT, SIZE)
+    (a,) = trk.update(dets((100, 100, 18, 20), (122, 100, 14, 20)), None, DT, SIZE)
+    assert (a.id, a.state, a.action) == (1, C, TrackAction.SPLIT)
+    assert a.xywh_px[2:] == pytest.approx((40, 20))  # a fragment moves the centroid, not the size
+    assert a.hits == 2  # a fragment is not an Object hit
+
+
+def test_search_seam_feeds_coasting_tracks() -> None:
+    calls: list[Track] = []
+
+    def search(t: Track) -> tuple[float, float, float, float] | None:
+        calls.append(t)
+        return (t.xywh_px[0] + 1, t.xywh_px[1], 20, 20) if t.id == 1 else None
+
+    trk = Tracker(TrackerConfig())
+    trk.update(dets((100, 100, 20, 20), (300, 300, 20, 20)), None, DT, SIZE, search=search)
+    assert calls == []  # tentative tracks are not searched
+    trk.update(dets((100, 100, 20, 20), (300, 300, 20, 20)), None, DT, SIZE, search=search)
+    assert calls == []  # both corrected by association
+    out = trk.update(dets(), None, DT, SIZE, search=search)
+    assert [c.id for c in calls] == [1, 2] and calls[0].action is TrackAction.COAST
+    assert [(t.state, t.searched, t.misses) for t in out] == [(C, True, 0), (K, False, 1)]
+
+
+def _cv_run(frame_steps: list[int], h_known: bool = True, seed: int = 0) -> tuple[list, list]:
+    """A car moving at (3, 1) px/frame over the ground under an unsteady camera pan.
+
+    The pan swings by up to 6 px/frame, so the car's image motion is far from constant velocity:
+    only the carry through H makes it so. ``frame_steps`` are the frames elapsed between updates
+    (2 = one frame dropped). Returns the IDs of published tracks and their IoU with the truth.
+    """
+    rng = np.random.default_rng(seed)
+    trk = Tracker(TrackerConfig())
+    car_world, cam, k = np.array([200.0, 200.0]), np.zeros(2), 0
+    ids, ious = [], []
+    for n in frame_steps:
+        pan = np.zeros(2)
+        for _ in range(n):
+            k += 1
+            pan += (6 * np.sin(k / 4), 4 * np.cos(k / 3))
+        car_world += n * np.array([3.0, 1.0])
+        cam += pan
+        truth = np.array([*(car_world - cam), 24.0, 16.0])
+        seen = truth + np.r_[rng.uniform(-1, 1, 2), rng.uniform(-1.5, 1.5, 2)]  # DBSCAN-ish jitter
+        h = shift(*-pan) if h_known else None
+        out = [t for t in trk.update(dets(tuple(seen)), h, n * DT, SIZE) if t.state is not T]
+        if out:
+            ids.append(tuple(t.id for t in out))
+            ious.append(float(iou_matrix(np.array(out[0].xywh_px), truth)[0, 0]))
+    return ids, ious
+
+
+def test_constant_velocity_under_camera_pan_keeps_one_id_and_overlap() -> None:
+    ids, ious = _cv_run([1] * 60)
+    assert set(ids) == {(1,)} and len(ids) >= 57  # confirmed on the 2nd or 3rd frame (jitter)
+    assert min(ious) >= 0.5 and np.mean(ious) > 0.8
+    ids, _ = _cv_run([1] * 60, h_known=False)  # the same stream without the carry breaks up
+    assert len(set(ids)) > 1
+
+
+def test_dropped_frames_use_the_real_dt() -> None:
+    steps = [1] * 10 + [2, 1, 3, 1, 1, 2] * 5
+    ids, ious = _cv_run(steps, seed=1)
+    assert set(ids) == {(1,)} and min(ious) >= 0.5
+
+
+def test_deterministic() -> None:
+    assert _cv_run([1, 2, 1] * 10, seed=3) == _cv_run([1, 2, 1] * 10, seed=3)
+
+
+def test_next_state_rules() -> None:
+    cfg = TrackerConfig(confirm_hits=2, window_frames=3, max_coast_s=1.0, max_coast_frames=5)
+    assert next_state(T, True, 2, 2, 0, 0.0, False, cfg) is C
+    assert next_state(T, False, 1, 2, 1, 0.1, False, cfg) is T
+    assert next_state(T, False, 1, 3, 2, 0.1, False, cfg) is R
+    assert next_state(C, False, 5, 9, 1, 0.03, False, cfg) is K
+    assert next_state(K, True, 5, 9, 0, 0.0, False, cfg) is C
+    assert next_state(K, False, 5, 9, 6, 0.2, False, cfg) is R
+    assert next_state(K, False, 5, 9, 2, 1.01, False, cfg) is R
+    assert next_state(C, True, 5, 9, 0, 0.0, True, cfg) is R
+
+
+def test_bad_dt_is_refused() -> None:
+    with pytest.raises(ValueError, match="dt_s must be"):
+        Tracker().update(dets(), None, -0.1, SIZE)
+
+
+@pytest.mark.parametrize("cls, field, value, allowed", [
+    (TrackerConfig, "confirm_hits", 0, ">= 1"),
+    (TrackerConfig, "window_frames", 1, ">= confirm_hits=2"),
+    (TrackerConfig, "max_coast_s", 0.0, "> 0"),
+    (TrackerConfig, "max_coast_frames", 0, ">= 1"),
+    (TrackerConfig, "exit_margin_px", -1.0, ">= 0"),
+    (AssociationConfig, "overlap_th", 1.0, "in (0, 1)"),
+])
+def test_config_errors_name_the_field(cls: type, field: str, value: float, allowed: str) -> None:
+    with pytest.raises(ValueError, match=rf"{cls.__name__}\.{field} must be .*{re.escape(allowed)}, got"):
+        cls(**{field: value})

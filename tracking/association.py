@@ -1,0 +1,143 @@
+"""Overlap-rate data association (paper §4.1, Algorithm 1), pure and vectorised.
+
+For every (track, detection) pair ``R_D = |D∩T|/|D|`` and ``R_T = |D∩T|/|T|`` give a flag:
+both high → Object; R_D high only → Split (the detection is a fragment inside the track);
+R_T high only → Merge (the track lies inside the detection); both low but touching → Weak;
+no overlap → NA. "High" is ``>= TH``: Algorithm 1 leaves equality open.
+
+Flags are per pair; :func:`associate` turns them into one action per track and one status per
+detection, in this order (each step sees only what the earlier ones left free):
+
+1. Object: one-to-one, highest IoU first (ties: lower track, then lower detection index). A
+   detection that is some track's Object but lost the conflict is suppressed, not born: it
+   duplicates a matched track.
+2. Resize (``lone_as_resize``): a Split or Merge pair whose track and detection claim nothing
+   else is one target whose blob grew or shrank; the track corrects from it.
+3. Merge: a free track inside a detection does not correct from it (with several tracks inside
+   one blob, its centroid belongs to none); it coasts and, later, the P-N cascade searches. A
+   detection around any track is suppressed.
+4. Split: a free track keeps its best fragment, the one covering most of the track (largest
+   ``|D∩T| = R_D·|D|``, which also carries the most corners); a fragment serves one track,
+   largest intersection first. All other fragments are suppressed: no tracks are born inside a
+   track.
+5. Weak: NA for the track; for the detection, NA too unless ``weak_blocks_birth``.
+6. What is left is NA: a new candidate.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from enum import IntEnum
+
+import numpy as np
+
+from tracking.geometry import iou_matrix, overlap_ratios
+from tracking.track_config import AssociationConfig
+
+__all__ = ["Flag", "TrackAction", "DetStatus", "Association", "overlap_flags", "associate"]
+
+
+class Flag(IntEnum):
+    """Algorithm 1's relation of one (track, detection) pair; WEAK is our name for touching-but-NA."""
+
+    NA = 0
+    OBJECT = 1
+    SPLIT = 2
+    MERGE = 3
+    WEAK = 4
+
+
+class TrackAction(IntEnum):
+    """What a track does with this frame's detections."""
+
+    COAST = 0  # nothing usable: predict (and search)
+    CORRECT = 1  # Object: correct position and size from ``track_det``
+    RESIZE = 2  # lone Split/Merge: correct from ``track_det``, but it is not an Object hit
+    SPLIT = 3  # fragments: ``track_det`` is the best one (its centroid, not its size)
+    MERGE = 4  # inside ``track_det`` with no right to it: predict (and search)
+
+
+class DetStatus(IntEnum):
+    NEW = 0  # no relation to any track: a new candidate
+    USED = 1  # some track corrects from it (Object, Resize or best fragment)
+    SUPPRESSED = 2  # belongs to a track but is not used: extra fragment, merged blob, lost conflict
+
+
+@dataclass(frozen=True, slots=True)
+class Association:
+    """One frame's decisions. ``track_det[i]`` is the detection behind track i's action (-1: none)."""
+
+    flags: np.ndarray  # (n_tracks, n_dets) Flag values
+    track_action: np.ndarray  # (n_tracks,) TrackAction values
+    track_det: np.ndarray  # (n_tracks,) int, -1 for none
+    det_status: np.ndarray  # (n_dets,) DetStatus values
+
+    @property
+    def new_dets(self) -> np.ndarray:
+        return np.flatnonzero(self.det_status == DetStatus.NEW)
+
+    @property
+    def suppressed_dets(self) -> np.ndarray:
+        return np.flatnonzero(self.det_status == DetStatus.SUPPRESSED)
+
+
+def overlap_flags(r_d: np.ndarray, r_t: np.ndarray, th: float) -> np.ndarray:
+    """Algorithm 1 for all pairs at once; ``>= th`` counts as high."""
+    hd, ht = np.asarray(r_d) >= th, np.asarray(r_t) >= th
+    touch = (np.asarray(r_d) > 0) | (np.asarray(r_t) > 0)
+    return np.select([hd & ht, hd & ~ht, ~hd & ht, touch],
+                     [Flag.OBJECT, Flag.SPLIT, Flag.MERGE, Flag.WEAK], Flag.NA).astype(np.int8)
+
+
+def _greedy(score: np.ndarray, valid: np.ndarray) -> list[tuple[int, int]]:
+    """One-to-one pairs among ``valid``, highest score first; ties by row-major index."""
+    rows, cols = np.nonzero(valid)
+    order = np.lexsort((cols, rows, -score[rows, cols]))
+    pairs, used_r, used_c = [], set(), set()
+    for i, j in zip(rows[order].tolist(), cols[order].tolist()):
+        if i not in used_r and j not in used_c:
+            pairs.append((i, j))
+            used_r.add(i)
+            used_c.add(j)
+    return pairs
+
+
+def associate(det_xywh_px: np.ndarray, trk_xywh_px: np.ndarray, config: AssociationConfig) -> Association:
+    """Flags and their resolution between this frame's detections and the predicted track boxes."""
+    d = np.asarray(det_xywh_px, float).reshape(-1, 4)
+    t = np.asarray(trk_xywh_px, float).reshape(-1, 4)
+    r_d, r_t = overlap_ratios(d, t)
+    flags = overlap_flags(r_d, r_t, config.overlap_th)
+    action = np.full(len(t), TrackAction.COAST, np.int8)
+    track_det = np.full(len(t), -1, np.intp)
+    status = np.full(len(d), DetStatus.NEW, np.int8)
+
+    def assign(pairs: list[tuple[int, int]], act: TrackAction) -> None:
+        for i, j in pairs:
+            action[i], track_det[i], status[j] = act, j, DetStatus.USED
+
+    obj = flags == Flag.OBJECT
+    assign(_greedy(iou_matrix(t, d), obj), TrackAction.CORRECT)
+    status[obj.any(axis=0) & (status == DetStatus.NEW)] = DetStatus.SUPPRESSED
+
+    claims = obj | (flags == Flag.SPLIT) | (flags == Flag.MERGE)
+    free_t = action == TrackAction.COAST
+    if config.lone_as_resize:
+        lone = claims & ~obj & (claims.sum(axis=1) == 1)[:, None] & (claims.sum(axis=0) == 1)[None, :]
+        assign([(int(i), int(j)) for i, j in zip(*np.nonzero(lone & free_t[:, None]))], TrackAction.RESIZE)
+        free_t = action == TrackAction.COAST
+
+    merge = (flags == Flag.MERGE) & free_t[:, None]
+    for i in np.flatnonzero(merge.any(axis=1)):
+        action[i], track_det[i] = TrackAction.MERGE, int(np.argmax(np.where(merge[i], r_t[i], -1.0)))
+    status[(flags == Flag.MERGE).any(axis=0) & (status == DetStatus.NEW)] = DetStatus.SUPPRESSED
+    free_t = action == TrackAction.COAST
+
+    split = flags == Flag.SPLIT
+    inter = r_d * (d[:, 2] * d[:, 3])[None, :]
+    assign(_greedy(inter, split & free_t[:, None] & (status == DetStatus.NEW)[None, :]), TrackAction.SPLIT)
+    status[split.any(axis=0) & (status == DetStatus.NEW)] = DetStatus.SUPPRESSED
+
+    if config.weak_blocks_birth:
+        status[(flags == Flag.WEAK).any(axis=0) & (status == DetStatus.NEW)] = DetStatus.SUPPRESSED
+    return Association(flags, action, track_det, status)

@@ -1,0 +1,164 @@
+"""Constant-velocity Kalman filter on a target's centroid, built from the real dt (paper §4.2).
+
+State ``x = (x, y, vx, vy)`` in px and px/s of the current image; measurement: a detection's
+centroid. The filtering itself is filterpy's (``predict``/``update``, ``KalmanFilter``); this
+module only builds the model and moves states between images.
+
+Process noise. The paper adds variance 0.5 per frame to every state component. To make that
+independent of the frame rate, position and velocity each get continuous white noise whose
+strength adds ``process_var`` per ``noise_period_s`` (px^2, and (px/period)^2 for velocity), and
+the model is discretised exactly: ``Q(dt) = q_p·dt`` on position plus filterpy's
+``Q_continuous_white_noise`` for the velocity noise (which also reaches position, ``dt^3/3`` and
+cross terms ``dt^2/2``). Exact discretisation makes two half steps equal one full step; at
+``dt = noise_period_s`` the velocity variance is the paper's 0.5 and the position's 0.5 + 0.5/3.
+
+Initial covariance. The paper's P0 = 0 says "the initial velocity 0 is exact". Measured with
+the default noise on a target at constant speed (``tests/test_kalman.py::test_p0_finding``):
+the first correction still takes 57% of the position innovation (Q alone builds P) and starts
+the velocity through Q's cross terms; velocity is within 10% after 3 corrections (2 with a large
+P0), and the second prediction lags by 1.2 frames of motion instead of 0.5 (the first lags a
+full frame in every case: the velocity starts at 0). So P0 = 0 is sensible for the slow
+vehicles of VIVID; it lowers the fastest speed that stays "Object" at TH = 0.7 from 0.3 to
+0.25 box widths per frame. Raise ``initial_var`` for fast movers.
+
+Camera motion. Before predicting, a state is carried into the new image with the frame-to-frame
+homography: the position through H; velocity and covariance through H's Jacobian ``J`` at the
+position (``x' = H(p)``, ``v' = J v``, ``P' = T P Tᵀ`` with ``T = diag(J, J)``). This is the
+first-order (EKF-style) transfer, exact for affine H and good to the size of a box otherwise;
+the box size is scaled by the column norms of ``J``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from filterpy.common import Q_continuous_white_noise
+from filterpy.kalman import KalmanFilter
+from filterpy.kalman import predict as kf_predict
+from filterpy.kalman import update as kf_update
+
+from tracking.geometry import apply_homography
+from tracking.track_config import KalmanConfig
+
+__all__ = [
+    "MEASUREMENT",
+    "transition",
+    "process_noise",
+    "initial_covariance",
+    "measurement_noise",
+    "homography_jacobian",
+    "carry_state",
+    "carry_size",
+    "smooth_size",
+    "predict",
+    "correct",
+    "BoxFilter",
+]
+
+MEASUREMENT = np.array([[1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0]])  # z = centroid
+
+
+def transition(dt_s: float) -> np.ndarray:
+    """Constant-velocity F for a step of ``dt_s`` seconds."""
+    f = np.eye(4)
+    f[0, 2] = f[1, 3] = dt_s
+    return f
+
+
+def process_noise(dt_s: float, config: KalmanConfig) -> np.ndarray:
+    """Exactly discretised Q(dt) of white noise on position and velocity (see module doc)."""
+    tau, q = config.noise_period_s, config.process_var
+    q_pos, q_vel = q / tau, q / tau**3  # spectral densities: px^2/s and (px/s)^2/s
+    qm = Q_continuous_white_noise(dim=2, dt=dt_s, spectral_density=q_vel, block_size=2, order_by_dim=False)
+    return qm + np.diag([q_pos * dt_s, q_pos * dt_s, 0.0, 0.0])
+
+
+def initial_covariance(config: KalmanConfig) -> np.ndarray:
+    """P0 = ``initial_var`` in px^2 and (px/period)^2."""
+    tau = config.noise_period_s
+    return config.initial_var * np.diag([1.0, 1.0, tau**-2, tau**-2])
+
+
+def measurement_noise(config: KalmanConfig) -> np.ndarray:
+    return config.measurement_var_px2 * np.eye(2)
+
+
+def homography_jacobian(h: np.ndarray, p_xy: np.ndarray) -> np.ndarray:
+    """2x2 derivative of ``p -> H(p)`` at ``p``: ``(A - H(p) gᵀ) / w`` with ``H = [[A, t], [gᵀ, 1]]``."""
+    h = np.asarray(h, float)
+    p = np.asarray(p_xy, float).reshape(2)
+    w = h[2, :2] @ p + h[2, 2]
+    q = apply_homography(h, p[None])[0]
+    return (h[:2, :2] - np.outer(q, h[2, :2])) / w
+
+
+def carry_state(x: np.ndarray, p: np.ndarray, h: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+    """State and covariance in the previous image -> the same in the image ``h`` maps to."""
+    x = np.asarray(x, float).reshape(4)
+    p = np.asarray(p, float)
+    if h is None:
+        return x.copy(), p.copy()
+    j = homography_jacobian(h, x[:2])
+    t = np.zeros((4, 4))
+    t[:2, :2] = t[2:, 2:] = j
+    x_new = np.concatenate([apply_homography(h, x[None, :2])[0], j @ x[2:]])
+    return x_new, t @ p @ t.T
+
+
+def carry_size(wh_px: np.ndarray, h: np.ndarray | None, p_xy: np.ndarray) -> np.ndarray:
+    """Box size scaled by how much ``h`` stretches each image axis at ``p_xy``."""
+    wh = np.asarray(wh_px, float).reshape(2)
+    return wh.copy() if h is None else wh * np.linalg.norm(homography_jacobian(h, p_xy), axis=0)
+
+
+def smooth_size(wh_px: np.ndarray, measured_wh_px: np.ndarray, alpha: float) -> np.ndarray:
+    """Exponential smoothing: a DBSCAN box's size jumps with the corners that happen to be found."""
+    return (1.0 - alpha) * np.asarray(wh_px, float) + alpha * np.asarray(measured_wh_px, float)
+
+
+def predict(x: np.ndarray, p: np.ndarray, dt_s: float, config: KalmanConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Pure predict by ``dt_s`` seconds (filterpy's)."""
+    return kf_predict(np.asarray(x, float), np.asarray(p, float), transition(dt_s), process_noise(dt_s, config))
+
+
+def correct(x: np.ndarray, p: np.ndarray, z_xy: np.ndarray, config: KalmanConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Pure correction with a measured centroid (filterpy's Joseph-form update)."""
+    return kf_update(np.asarray(x, float), np.asarray(p, float), np.asarray(z_xy, float).reshape(2),
+                     measurement_noise(config), MEASUREMENT)
+
+
+class BoxFilter:
+    """One target: a filterpy ``KalmanFilter`` on the centroid plus the smoothed box size."""
+
+    def __init__(self, xywh_px: np.ndarray, config: KalmanConfig) -> None:
+        b = np.asarray(xywh_px, float).reshape(4)
+        self.config = config
+        self.kf = KalmanFilter(dim_x=4, dim_z=2)
+        self.kf.x = np.array([b[0] + b[2] / 2, b[1] + b[3] / 2, 0.0, 0.0])
+        self.kf.P = initial_covariance(config)
+        self.kf.H = MEASUREMENT.copy()
+        self.kf.R = measurement_noise(config)
+        self.wh_px = b[2:].copy()
+
+    @property
+    def xywh_px(self) -> np.ndarray:
+        c = self.kf.x[:2]
+        return np.concatenate([c - self.wh_px / 2, self.wh_px])
+
+    @property
+    def velocity_px_s(self) -> np.ndarray:
+        return self.kf.x[2:].copy()
+
+    def carry(self, h: np.ndarray | None) -> None:
+        """Move into the next image's coordinates (None: no motion estimate, stay put)."""
+        self.wh_px = carry_size(self.wh_px, h, self.kf.x[:2])
+        self.kf.x, self.kf.P = carry_state(self.kf.x, self.kf.P, h)
+
+    def predict(self, dt_s: float) -> None:
+        self.kf.predict(F=transition(dt_s), Q=process_noise(dt_s, self.config))
+
+    def correct(self, xywh_px: np.ndarray, update_size: bool = True) -> None:
+        """Correct the centroid from a box; its size too unless it is only a fragment."""
+        b = np.asarray(xywh_px, float).reshape(4)
+        self.kf.update(b[:2] + b[2:] / 2)
+        if update_size:
+            self.wh_px = smooth_size(self.wh_px, b[2:], self.config.size_alpha)

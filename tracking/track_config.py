@@ -1,0 +1,106 @@
+"""Frozen, validated configs for association, the Kalman model and the track lifecycle.
+
+Same conventions as ``tracking/config.py`` (kept apart so the two can be tuned independently):
+each parameter carries a one-line trade-off, defaults follow PAPER.md §4 (the paper, else the
+authors' code), and errors name the field, its value and the allowed range.
+"""
+
+from __future__ import annotations
+
+import math
+import numbers
+from dataclasses import dataclass, field
+
+__all__ = ["AssociationConfig", "KalmanConfig", "TrackerConfig"]
+
+
+def _require(obj: object, name: str, ok: bool, allowed: str) -> None:
+    """Raise ``ValueError("Cls.field must be <allowed>, got <value>")`` unless ``ok``."""
+    if not ok:
+        raise ValueError(f"{type(obj).__name__}.{name} must be {allowed}, got {getattr(obj, name)!r}")
+
+
+def _finite(v: object) -> bool:
+    return isinstance(v, numbers.Real) and not isinstance(v, bool) and math.isfinite(v)
+
+
+@dataclass(frozen=True, slots=True)
+class AssociationConfig:
+    """Overlap-rate flags (Algorithm 1) and how conflicts between them are resolved."""
+
+    # TH on R_D and R_T (authors' code 0.7): higher demands tighter boxes for "Object", so a
+    # jittery blob or a lagging prediction drops the track into coasting more often.
+    overlap_th: float = 0.7
+    # A lone Split or Merge pair (nothing else claims either box) corrects the track as a size
+    # change: keeps targets whose blob grows or shrinks; False is Algorithm 1 (predict only).
+    lone_as_resize: bool = True
+    # Weak overlaps (both ratios < TH, boxes touching) block births: avoids duplicating a
+    # mislocalised track, but a new car passing close to a track is born later. False = paper.
+    weak_blocks_birth: bool = False
+
+    def __post_init__(self) -> None:
+        _require(self, "overlap_th", _finite(self.overlap_th) and 0 < self.overlap_th < 1, "in (0, 1)")
+
+
+@dataclass(frozen=True, slots=True)
+class KalmanConfig:
+    """Constant-velocity centroid filter (paper §4.2); variances are in the paper's units.
+
+    The paper's filter steps once per frame with variances 0.5 in px and px/frame. Here the
+    state is px and px/s and the model is built from the real dt: each variance is the amount
+    added per ``noise_period_s`` (one paper frame), see ``tracking.kalman.process_noise``.
+    """
+
+    # Process variance per period (paper 0.5, px^2 and (px/frame)^2): higher follows turns and
+    # camera-compensation errors faster, lower smooths detection jitter more.
+    process_var: float = 0.5
+    # Measurement variance of a detection centroid (paper 0.5 px^2): higher trusts the
+    # prediction over the blob, which lags manoeuvres but rides out fragmented blobs.
+    measurement_var_px2: float = 0.5
+    # Initial variance of position and velocity (paper 0): 0 trusts the zero initial velocity
+    # completely, so fast targets are learnt late; large values converge in two corrections.
+    initial_var: float = 0.0
+    # Time the variances refer to (one frame of the 30 fps VIVID videos): changes the units,
+    # not the behaviour at that frame rate.
+    noise_period_s: float = 1.0 / 30.0
+    # Weight of a measured box size in the exponential smoothing of w, h: higher follows real
+    # size changes faster, lower rides out DBSCAN boxes that change with the corners found.
+    size_alpha: float = 0.3
+
+    def __post_init__(self) -> None:
+        for n in ("process_var", "measurement_var_px2", "noise_period_s"):
+            _require(self, n, _finite(getattr(self, n)) and getattr(self, n) > 0, "a finite number > 0")
+        _require(self, "initial_var", _finite(self.initial_var) and self.initial_var >= 0, "a finite number >= 0")
+        _require(self, "size_alpha", _finite(self.size_alpha) and 0 < self.size_alpha <= 1, "in (0, 1]")
+
+
+@dataclass(frozen=True, slots=True)
+class TrackerConfig:
+    """Track lifecycle: tentative -> confirmed -> coasting -> removed."""
+
+    # Object corrections needed to confirm (birth counts as one): higher rejects association
+    # flukes, but confirms later (the blobs already passed detect's persistency filter).
+    confirm_hits: int = 2
+    # Frames a tentative track has to collect them; it is removed if it fails: longer
+    # tolerates gaps, keeps ghosts alive longer.
+    window_frames: int = 3
+    # Longest coast (seconds, real time): longer bridges occlusions, but a Kalman-only
+    # prediction drifts and blocks births where it wanders.
+    max_coast_s: float = 1.0
+    # Longest coast in frames (whichever limit comes first): bounds work at high frame rates.
+    max_coast_frames: int = 30
+    # A coasting track whose centroid is this far outside the image is removed: larger keeps
+    # tracks grazing the edge (re-entry keeps the ID), smaller frees the ones that left.
+    exit_margin_px: float = 0.0
+    association: AssociationConfig = field(default_factory=AssociationConfig)
+    kalman: KalmanConfig = field(default_factory=KalmanConfig)
+
+    def __post_init__(self) -> None:
+        _require(self, "confirm_hits", isinstance(self.confirm_hits, int) and self.confirm_hits >= 1, "an int >= 1")
+        _require(self, "window_frames", isinstance(self.window_frames, int)
+                 and self.window_frames >= self.confirm_hits, f"an int >= confirm_hits={self.confirm_hits}")
+        _require(self, "max_coast_s", _finite(self.max_coast_s) and self.max_coast_s > 0, "a finite number > 0")
+        _require(self, "max_coast_frames", isinstance(self.max_coast_frames, int)
+                 and self.max_coast_frames >= 1, "an int >= 1")
+        _require(self, "exit_margin_px", _finite(self.exit_margin_px) and self.exit_margin_px >= 0,
+                 "a finite number >= 0")
