@@ -16,6 +16,8 @@ from pathlib import Path
 
 import numpy as np
 
+from logs.mot import format_track_line
+
 __all__ = [
     "DATA_ENV_VAR",
     "VIVID_MP4_SCALE",
@@ -192,17 +194,12 @@ def read_mot(path: Path) -> MotRows:
     )
 
 
-def _fmt(v: float) -> str:
-    s = repr(float(v))  # shortest text that parses back to the same float
-    return s[:-2] if s.endswith(".0") else s
-
-
 def write_mot_tracks(path: Path, rows: MotRows) -> None:
     """Write ``frame,id,x,y,w,h,conf,class,visibility,-1``; for tracks (class and visibility
     -1) this is exactly MOTChallenge's ``frame,id,x,y,w,h,conf,-1,-1,-1``, and
     ``read_mot(write_mot_tracks(rows)) == rows`` in every field."""
     lines = [
-        ",".join([str(int(f)), str(int(i)), *map(_fmt, b), _fmt(c), str(int(k)), _fmt(vis), "-1"])
+        format_track_line(f, i, b, c, k, vis)
         for f, i, b, c, k, vis in zip(rows.frame, rows.id, rows.xywh_px, rows.conf, rows.class_id, rows.visibility)
     ]
     Path(path).write_text("".join(line + "\n" for line in lines), encoding="utf-8")
