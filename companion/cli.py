@@ -75,6 +75,10 @@ def _build_parser() -> argparse.ArgumentParser:
     ex.add_argument("--frames", type=_positive_int, default=None, help="number of frames (default: the scenario's own length)")
     ex.add_argument("--out", type=Path, required=True, help="output directory (created if missing)")
     simsub.add_parser("list", help="list the scenarios and their lengths")
+    simsub.add_parser(
+        "vehicle", add_help=False,
+        help="a simulated ArduPilot vehicle flying a scenario over MAVLink (see companion sim vehicle --help)",
+    )
     return p
 
 
@@ -106,6 +110,11 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if argv[:2] == ["sim", "vehicle"]:  # its own parser: it runs until interrupted
+        from sitl.vehicle import main as vehicle_main
+
+        return vehicle_main(argv[2:])
     try:
         args = _build_parser().parse_args(argv)
         if args.command == "sim":
