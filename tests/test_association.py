@@ -78,11 +78,21 @@ def test_lone_split_or_merge_is_a_resize_unless_disabled() -> None:
 
 def test_weak_overlap_is_na_and_optionally_blocks_birth() -> None:
     det, trk = [(10, 0, 20, 20)], [(0, 0, 20, 20)]  # R_D = R_T = 0.5
-    a = run(det, trk)
+    a = run(det, trk, AssociationConfig(near_gate=0.0))  # Algorithm 1 alone
     assert a.flags.tolist() == [[Flag.WEAK]]
     assert a.track_action.tolist() == [TrackAction.COAST] and a.new_dets.tolist() == [0]
-    b = run(det, trk, AssociationConfig(weak_blocks_birth=True))
+    b = run(det, trk, AssociationConfig(weak_blocks_birth=True, near_gate=0.0))
     assert b.new_dets.size == 0 and b.suppressed_dets.tolist() == [0]
+
+
+def test_near_gate_lets_a_drifted_track_take_the_closest_new_detection() -> None:
+    trk = [(0, 0, 20, 20)]
+    dets_ = [(10, 0, 20, 20), (60, 0, 20, 20)]  # centres 10 px (0.5 sizes) and 60 px (3 sizes) away
+    a = run(dets_, trk)  # default near_gate = 1 track size
+    assert a.track_action.tolist() == [TrackAction.CORRECT] and a.track_det.tolist() == [0]
+    assert a.new_dets.tolist() == [1]  # the far one is still a newcomer
+    far = run([(60, 0, 20, 20)], trk)
+    assert far.track_action.tolist() == [TrackAction.COAST] and far.new_dets.tolist() == [0]
 
 
 def test_threshold_equality_counts_as_high() -> None:
@@ -107,7 +117,7 @@ def test_resolution_invariants(dets: list, trks: list, th: float) -> None:
     d, t = np.array(dets, float).reshape(-1, 4), np.array(trks, float).reshape(-1, 4)
     r_d, r_t = overlap_ratios(d, t)
     assert ((0 <= r_d) & (r_d <= 1) & (0 <= r_t) & (r_t <= 1)).all()
-    a = associate(d, t, AssociationConfig(overlap_th=th))
+    a = associate(d, t, AssociationConfig(overlap_th=th, near_gate=0.0))  # Algorithm 1's rules
     assert ((a.flags == Flag.OBJECT) == ((r_d >= th) & (r_t >= th))).all()
     users = a.track_det[np.isin(a.track_action, [TrackAction.CORRECT, TrackAction.RESIZE, TrackAction.SPLIT])]
     assert len(set(users.tolist())) == len(users)  # a detection serves at most one track

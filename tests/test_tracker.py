@@ -128,7 +128,7 @@ def test_search_seam_feeds_coasting_tracks() -> None:
     assert [(t.state, t.searched, t.misses) for t in out] == [(C, True, 0), (K, False, 1)]
 
 
-def _cv_run(frame_steps: list[int], h_known: bool = True, seed: int = 0) -> tuple[list, list]:
+def _cv_run(frame_steps: list[int], h_known: bool = True, seed: int = 0, near_gate: float = 1.0) -> tuple[list, list]:
     """A car moving at (3, 1) px/frame over the ground under an unsteady camera pan.
 
     The pan swings by up to 6 px/frame, so the car's image motion is far from constant velocity:
@@ -136,7 +136,7 @@ def _cv_run(frame_steps: list[int], h_known: bool = True, seed: int = 0) -> tupl
     (2 = one frame dropped). Returns the IDs of published tracks and their IoU with the truth.
     """
     rng = np.random.default_rng(seed)
-    trk = Tracker(TrackerConfig())
+    trk = Tracker(TrackerConfig(association=AssociationConfig(near_gate=near_gate)))
     car_world, cam, k = np.array([200.0, 200.0]), np.zeros(2), 0
     ids, ious = [], []
     for n in frame_steps:
@@ -160,8 +160,13 @@ def test_constant_velocity_under_camera_pan_keeps_one_id_and_overlap() -> None:
     ids, ious = _cv_run([1] * 60)
     assert set(ids) == {(1,)} and len(ids) >= 57  # confirmed on the 2nd or 3rd frame (jitter)
     assert min(ious) >= 0.5 and np.mean(ious) > 0.8
-    ids, _ = _cv_run([1] * 60, h_known=False)  # the same stream without the carry breaks up
-    assert len(set(ids)) > 1
+    def n_ids(frames: list) -> int:
+        return len({i for frame_ids in frames for i in frame_ids})
+
+    # The same stream without the carry breaks up under Algorithm 1 alone, and the near-gate
+    # step is what holds it together better when the homography is missing.
+    paper = n_ids(_cv_run([1] * 60, h_known=False, near_gate=0.0)[0])
+    assert paper > 1 and n_ids(_cv_run([1] * 60, h_known=False)[0]) < paper
 
 
 def test_dropped_frames_use_the_real_dt() -> None:

@@ -20,8 +20,13 @@ detection, in this order (each step sees only what the earlier ones left free):
    ``|D∩T| = R_D·|D|``, which also carries the most corners); a fragment serves one track,
    largest intersection first. All other fragments are suppressed: no tracks are born inside a
    track.
-5. Weak: NA for the track; for the detection, NA too unless ``weak_blocks_birth``.
-6. What is left is NA: a new candidate.
+5. Near (``near_gate`` > 0; not in the paper): a track still free takes the closest detection
+   still new whose centre lies within ``near_gate`` track sizes of its prediction. Small boxes
+   fall below TH overlap after a few pixels of prediction error; without this step the drifted
+   track coasts while the same car is born again beside it, which is what ruins the MTD
+   baseline's identities. ``near_gate = 0`` is Algorithm 1.
+6. Weak: NA for the track; for the detection, NA too unless ``weak_blocks_birth``.
+7. What is left is NA: a new candidate.
 """
 
 from __future__ import annotations
@@ -137,6 +142,16 @@ def associate(det_xywh_px: np.ndarray, trk_xywh_px: np.ndarray, config: Associat
     inter = r_d * (d[:, 2] * d[:, 3])[None, :]
     assign(_greedy(inter, split & free_t[:, None] & (status == DetStatus.NEW)[None, :]), TrackAction.SPLIT)
     status[split.any(axis=0) & (status == DetStatus.NEW)] = DetStatus.SUPPRESSED
+
+    free_t = action == TrackAction.COAST
+    new_d = status == DetStatus.NEW
+    if config.near_gate > 0 and free_t.any() and new_d.any():
+        ct = t[:, :2] + t[:, 2:] / 2
+        cd = d[:, :2] + d[:, 2:] / 2
+        size = np.maximum(t[:, 2], t[:, 3])[:, None]
+        dist = np.linalg.norm(ct[:, None, :] - cd[None, :, :], axis=2) / np.maximum(size, 1e-9)
+        near = (dist <= config.near_gate) & (size > 0) & free_t[:, None] & new_d[None, :]
+        assign(_greedy(-dist, near), TrackAction.CORRECT)
 
     if config.weak_blocks_birth:
         status[(flags == Flag.WEAK).any(axis=0) & (status == DetStatus.NEW)] = DetStatus.SUPPRESSED

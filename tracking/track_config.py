@@ -37,9 +37,14 @@ class AssociationConfig:
     # Weak overlaps (both ratios < TH, boxes touching) block births: avoids duplicating a
     # mislocalised track, but a new car passing close to a track is born later. False = paper.
     weak_blocks_birth: bool = False
+    # Centre distance, in track sizes, within which a track no rule matched takes the nearest
+    # new detection (0 = Algorithm 1): higher keeps IDs through prediction drift, but risks
+    # handing a track to a neighbouring car.
+    near_gate: float = 1.0
 
     def __post_init__(self) -> None:
         _require(self, "overlap_th", _finite(self.overlap_th) and 0 < self.overlap_th < 1, "in (0, 1)")
+        _require(self, "near_gate", _finite(self.near_gate) and self.near_gate >= 0, "a finite number >= 0")
 
 
 @dataclass(frozen=True, slots=True)
