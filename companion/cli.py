@@ -57,9 +57,15 @@ def _build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--source",
         default=None,
-        help="where frames come from: sim:SCENARIO[?seed=N] (default: sim:pan-convoy, the built-in simulated flight)",
+        help="where frames come from: file:VIDEO, images:DIR or images:DIR/%%06d.jpg[?fps=N], sim:SCENARIO[?seed=N] "
+        "(default: the built-in simulated flight, sim:pan-convoy)",
     )
     p.add_argument("--max-frames", type=_positive_int, default=None, help="stop after this many frames")
+    p.add_argument("--resize", default=None, metavar="WxH", help="resize every frame to W x H pixels (e.g. 640x480) before tracking")
+    p.add_argument(
+        "--tracks-out", type=Path, default=None, metavar="FILE",
+        help="write confirmed tracks as MOTChallenge CSV (frame,id,x,y,w,h,conf,-1,-1,-1; frame 1-based in source order)",
+    )
     sub = p.add_subparsers(dest="command", metavar="COMMAND")
 
     sim = sub.add_parser("sim", help="simulated aerial world: export scenarios to files")
@@ -104,9 +110,16 @@ def _cmd_sim_list(_: argparse.Namespace) -> int:
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
-    from companion.run import run_sim_demo
+    from companion.run import run_offline, run_sim_demo
+    from companion.sources import SourceError, parse_resize
 
-    return run_sim_demo(args.source or "sim:pan-convoy", max_frames=args.max_frames)
+    try:
+        resize = parse_resize(args.resize)
+        if args.source is None or (args.source.startswith("sim:") and args.tracks_out is None and resize is None):
+            return run_sim_demo(args.source or "sim:pan-convoy", max_frames=args.max_frames)
+        return run_offline(args.source, resize=resize, max_frames=args.max_frames, tracks_out=args.tracks_out)
+    except SourceError as e:
+        raise UsageError(f"companion: {e}") from None
 
 
 def main(argv: list[str] | None = None) -> int:

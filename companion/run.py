@@ -12,7 +12,7 @@ import time
 from dataclasses import dataclass
 from urllib.parse import parse_qs
 
-__all__ = ["SimSource", "parse_sim_uri", "run_sim_demo"]
+__all__ = ["SimSource", "parse_sim_uri", "run_sim_demo", "run_offline"]
 
 
 @dataclass(frozen=True, slots=True)
@@ -92,4 +92,54 @@ def run_sim_demo(uri: str, max_frames: int | None = None, out=sys.stdout) -> int
         f"{n_hit}/{n_targets} visible moving vehicle-frames covered by a detection (IoU >= 0.3)",
         file=out,
     )
+    return 0
+
+
+def run_offline(
+    uri: str,
+    *,
+    resize: tuple[int, int] | None = None,
+    max_frames: int | None = None,
+    tracks_out=None,
+    out=sys.stdout,
+) -> int:
+    """Run the pipeline over a source as fast as it goes; write confirmed tracks as MOTChallenge.
+
+    Frame numbers are 1-based in source order and boxes are in the delivered (resized) frame's
+    pixels. Tracks are written frame by frame, so an interrupted run keeps what it did.
+    """
+    from companion.sources import open_source
+    from logs.mot import MotTrackWriter
+    from sitl.export import Progress
+    from tracking.pipeline import Pipeline
+    from tracking.tracker import TrackState
+
+    publish = (TrackState.CONFIRMED, TrackState.COASTING)
+    pipeline = Pipeline()
+    writer = MotTrackWriter(tracks_out) if tracks_out is not None else None
+    t0 = time.monotonic()
+    n = 0
+    ids: set[int] = set()
+    try:
+        with open_source(uri, resize=resize) as src:
+            total = src.info.n_frames or 0
+            total = min(total, max_frames) if max_frames and total else (max_frames or total)
+            progress = Progress(f"tracking {uri}", total) if total else None
+            for frame in src:
+                if max_frames is not None and n >= max_frames:
+                    break
+                res = pipeline.step(frame)
+                shown = [(t.id, t.xywh_px, t.confidence) for t in res.tracks if t.state in publish]
+                ids.update(t[0] for t in shown)
+                if writer is not None:
+                    writer.write_frame(frame.index + 1, shown)
+                n += 1
+                if progress is not None:
+                    progress.update(n)
+    finally:
+        if writer is not None:
+            writer.close()
+    dt = time.monotonic() - t0
+    where = f"; tracks written to {tracks_out} ({writer.rows} rows)" if writer is not None else ""
+    print(f"{uri}: {n} frames in {dt:.1f} s ({n / max(dt, 1e-9):.0f} fps), {len(ids)} confirmed targets{where}", file=out)
     return 0

@@ -13,7 +13,9 @@ from tracking.config import DetectConfig, MotionConfig
 def test_defaults_are_the_papers() -> None:
     m, d = MotionConfig(), DetectConfig()
     assert m.k_sigma == 2.5
-    assert (d.eps_px, d.min_points, d.min_size_px, d.max_size_px) == (30.0, 2, 5.0, 150.0)
+    assert (d.min_size_px, d.max_size_px) == (5.0, 150.0)
+    # Measured deviations from the authors' eps 30 px / min points 2 (see DetectConfig).
+    assert (d.eps_px, d.min_points) == (20.0, 3) and d.flow_weight > 0
     assert 5.0 <= d.border_margin_px <= 20.0
     assert d.confirm_hits == 4 and d.max_misses == 3  # "confirmed after > 3 frames, dropped after 3 missed"
 

@@ -50,7 +50,7 @@ def test_blobs_become_padded_boxes_and_lone_points_are_noise() -> None:
 
 def test_filters_border_size_and_points() -> None:
     rng = np.random.default_rng(1)
-    cfg = replace(CFG, pad_px=0.0, min_points=3)
+    cfg = replace(CFG, pad_px=0.0, min_points=3, eps_px=30.0)  # the chain below is spaced for eps 30
     near_border = blob(rng, (3.0, 200.0, 15.0, 15.0))
     thin = blob(rng, (300.0, 100.0, 2.0, 20.0))
     chain = np.column_stack([np.arange(100.0, 420.0, 20.0), np.tile([400.0, 410.0], 8)])  # 300x10 px
@@ -70,7 +70,7 @@ def test_flow_weight_splits_neighbours_moving_apart() -> None:
     rng = np.random.default_rng(2)
     pts = np.vstack([blob(rng, (200.0, 200.0, 10.0, 16.0)), blob(rng, (214.0, 200.0, 10.0, 16.0))])
     flow = np.vstack([np.tile([5.0, 0.0], (8, 1)), np.tile([-5.0, 0.0], (8, 1))])
-    assert len(cluster_outliers(pts, flow, CFG, SIZE)) == 1
+    assert len(cluster_outliers(pts, flow, replace(CFG, flow_weight=0.0), SIZE)) == 1
     assert len(cluster_outliers(pts, flow, replace(CFG, flow_weight=4.0), SIZE)) == 2
 
 

@@ -31,6 +31,10 @@ class MotionConfig:
     fast_threshold: int = 10
     # Bucket side: smaller cells put more corners on small vehicles, but cost LK time.
     cell_px: int = 10
+    # Corners whose structure tensor has λmin/λmax below this are edge-like (LK slides along
+    # straight lines such as road edges): kept out of the fit and judged only across the edge.
+    # Higher catches more sliding, but also blinds more vehicle corners to motion along an edge.
+    min_corner_ratio: float = 0.1
     # Corners kept per cell (strongest first): more densifies textured areas, costs LK time.
     per_cell: int = 1
     # Cap on corners (best-per-cell first): bounds the worst-case time, thins coverage beyond it.
@@ -39,6 +43,9 @@ class MotionConfig:
     lk_win_px: int = 9
     # LK pyramid levels above the base: more follows faster pans, but small cars vanish up top.
     lk_max_level: int = 3
+    # Pyramid levels when seeded (prior or last frame's motion): the seed's error is all LK must
+    # cover, so fewer levels save time; too few lose tracks when the seed is far off.
+    lk_seeded_max_level: int = 2
     # LK iterations per level: more converges better on large motion, costs time.
     lk_max_iter: int = 10
     # Forward-backward bound: tighter rejects more bad tracks, but also real ones on blur.
@@ -47,6 +54,8 @@ class MotionConfig:
     min_features: int = 20
     # Fewest surviving tracks (and LMedS inliers) for an estimate: as min_features.
     min_tracked: int = 12
+    # Corners LMedS is fitted on (spread subset): fewer is faster, more steadies the median.
+    lmeds_max_points: int = 500
     # Outlier factor k (residual > k*sigma): lower finds slower movers but more false blobs.
     k_sigma: float = 2.5
     # Floor on sigma: stops sub-pixel LK noise on a perfect fit from all becoming outliers.
@@ -63,6 +72,7 @@ class MotionConfig:
                   "fb_max_px", "k_sigma", "prior_max_disagreement_px")
         _require(self, "lk_win_px", self.lk_win_px >= 3 and self.lk_win_px % 2 == 1, "an odd int >= 3")
         _require(self, "lk_max_level", self.lk_max_level >= 0, ">= 0")
+        _require(self, "lk_seeded_max_level", self.lk_seeded_max_level >= 0, ">= 0")
         _require(self, "min_features", self.min_features >= 5, ">= 5 (eq. 1 needs n > 4)")
         _require(self, "min_tracked", 5 <= self.min_tracked <= self.min_features,
                  f"in [5, min_features={self.min_features}]")
@@ -70,20 +80,43 @@ class MotionConfig:
         _require(self, "max_sigma_px", self.max_sigma_px > self.min_sigma_px,
                  f"> min_sigma_px={self.min_sigma_px}")
         _require(self, "prior_min_support", 0 < self.prior_min_support <= 1, "in (0, 1]")
+        _require(self, "min_corner_ratio", 0 <= self.min_corner_ratio < 1, "in [0, 1)")
+        _require(self, "lmeds_max_points", self.lmeds_max_points >= self.min_tracked,
+                 f">= min_tracked={self.min_tracked}")
 
 
 @dataclass(frozen=True, slots=True)
 class DetectConfig:
-    """Outlier clustering, box filters and persistency (paper §3, authors' code)."""
+    """Outlier clustering, box filters and persistency (paper §3, authors' code).
 
-    # DBSCAN radius: larger joins a car's sparse corners, but merges neighbouring cars.
-    eps_px: float = 30.0
-    # DBSCAN min points (also the smallest cluster): higher drops noise, and tiny targets.
-    min_points: int = 2
-    # Weight of residual flow (px/frame) next to position: >0 splits close cars moving apart.
-    flow_weight: float = 0.0
+    Measured deviations from the authors' code (``python -m bench.detect``, docs/benchmarks.md):
+    eps 20 px instead of 30 with flow-weighted features, and min points 3 instead of 2.
+    """
+
+    # DBSCAN radius (in the position + weighted flow space): larger joins a car's sparse corners,
+    # but merges neighbouring cars; 30 (authors' code) merged convoys 12 m apart seen from 100 m.
+    eps_px: float = 20.0
+    # DBSCAN min points (also the smallest cluster): higher drops noise, and tiny targets; two-
+    # corner blobs covered under a third of their vehicle's silhouette, so 3 (authors' code: 2).
+    min_points: int = 3
+    # Weight of residual flow (px/frame) next to position: >0 splits close cars moving apart
+    # (two cars passing at 1 px/frame each differ by 2 px/frame -> 30 at 15, beyond eps); higher
+    # also splits one car whose corners' flow is noisy (LK error ~0.3 px -> 4.5 at 15).
+    flow_weight: float = 15.0
     # Padding around the members' bounding box: corners sit inside the object's outline.
     pad_px: float = 2.0
+    # Grow boxes to the motion-compensated difference around them: matches silhouettes, not
+    # corner hulls, but can reach into a touching neighbour.
+    refine: bool = True
+    # Refine only blobs with at most this many corners: sparse hulls are the ones that fall
+    # short of the silhouette; dense ones already cover it, and each refinement costs ~0.1 ms.
+    refine_max_points: int = 4
+    # Search margin beyond the hull (plus half its size): larger finds bland vehicles' ends.
+    refine_margin_px: float = 4.0
+    # Smallest grey-level change that counts as motion: lower grows into noise and parallax.
+    refine_diff_min: float = 20.0
+    # Misregistration (px) forgiven at edges: the threshold rises by this times the gradient.
+    refine_misreg_px: float = 1.0
     # Drop boxes this close to the border: avoids half-visible targets and edge LK errors.
     border_margin_px: float = 10.0
     # Narrowest box side kept: lower keeps smaller targets, and more two-point noise.
@@ -96,13 +129,17 @@ class DetectConfig:
     window_frames: int = 6
     # Consecutive misses before a candidate is dropped: more bridges gaps, keeps ghosts longer.
     max_misses: int = 3
+    # Report confirmed candidates at their carried box while briefly missed: bridges one-frame
+    # dropouts, at the price of a ghost for up to max_misses - 1 frames after a target stops.
+    coast: bool = True
     # Largest centre distance for a candidate to match (after carrying by H): vs. mix-ups.
     match_dist_px: float = 20.0
 
     def __post_init__(self) -> None:
         _positive(self, "eps_px", "min_size_px", "confirm_hits", "max_misses", "match_dist_px")
         _require(self, "min_points", self.min_points >= 1, ">= 1")
-        for n in ("flow_weight", "pad_px", "border_margin_px"):
+        _require(self, "refine_max_points", self.refine_max_points >= 0, ">= 0")
+        for n in ("flow_weight", "pad_px", "border_margin_px", "refine_margin_px", "refine_diff_min", "refine_misreg_px"):
             _require(self, n, getattr(self, n) >= 0, ">= 0")
         _require(self, "max_size_px", self.max_size_px >= self.min_size_px,
                  f">= min_size_px={self.min_size_px}")

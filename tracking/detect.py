@@ -4,13 +4,21 @@ Paper §3: the outliers of the background homography are clustered with DBSCAN a
 are the candidate targets; a candidate becomes a detection only after it persists for a few
 frames (authors' code: tracked in more than 3 frames, dropped after 3 missed), which rejects
 flukes of false matches and motion-estimation errors.
+
+On top of the paper, each measured with ``python -m bench.detect``: DBSCAN clusters position
+plus weighted residual flow, so vehicles passing each other separate; sparse corner hulls are
+grown to the motion-compensated frame difference (:func:`refine_box`), since a vehicle's few
+corners cover only part of its silhouette; and a confirmed candidate missed for a frame or two
+is still reported at its carried box (``coast``), bridging single-frame dropouts.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
 
+import cv2
 import numpy as np
+import sklearn
 from sklearn.cluster import DBSCAN
 
 from tracking.config import DetectConfig
@@ -18,6 +26,7 @@ from tracking.geometry import apply_homography
 from tracking.types import Detections, MotionEstimate
 
 __all__ = [
+    "refine_box",
     "cluster_outliers",
     "detect_moving",
     "Candidate",
@@ -31,16 +40,78 @@ def _empty() -> Detections:
     return Detections(np.zeros((0, 4)), np.zeros(0), np.zeros(0, dtype=int))
 
 
+def refine_box(
+    xyxy_px: np.ndarray,
+    flow_px: np.ndarray,
+    grey_prev: np.ndarray,
+    grey_cur: np.ndarray,
+    h_prev_to_cur: np.ndarray,
+    config: DetectConfig,
+) -> np.ndarray:
+    """Grow a corner hull to the moving silhouette seen in the motion-compensated difference.
+
+    Corners sit inside a vehicle and are few on bland ones, so their hull is often a small part
+    of it. Around the hull (margin ``refine_margin_px`` plus half its size) the previous frame is
+    warped into this one by the background homography; pixels differing by more than the
+    threshold (``refine_diff_min`` grey levels, or more where the patch is noisy) are what moved.
+    The box takes in the difference blobs that touch the hull. The difference holds the vehicle
+    both where it is and where it was, so the trailing side is then pulled in by the blob's
+    residual flow (never inside the hull itself). Returns ``xyxy_px``.
+    """
+    x0, y0, x1, y1 = (float(v) for v in xyxy_px)
+    hgt, wid = grey_cur.shape[:2]
+    m = config.refine_margin_px + 0.5 * max(x1 - x0, y1 - y0)
+    rx0, ry0 = int(max(np.floor(x0 - m), 0)), int(max(np.floor(y0 - m), 0))
+    rx1, ry1 = int(min(np.ceil(x1 + m), wid)), int(min(np.ceil(y1 + m), hgt))
+    if rx1 - rx0 < 3 or ry1 - ry0 < 3:
+        return np.array([x0, y0, x1, y1])
+    shift = np.array([[1.0, 0.0, -rx0], [0.0, 1.0, -ry0], [0.0, 0.0, 1.0]])
+    warped = cv2.warpPerspective(grey_prev, shift @ h_prev_to_cur, (rx1 - rx0, ry1 - ry0),
+                                 flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    cur = grey_cur[ry0:ry1, rx0:rx1]
+    diff = cv2.absdiff(cur, warped).astype(np.float32)
+    # A difference that sub-pixel misregistration of an edge explains is not motion.
+    grad = np.abs(cv2.Sobel(cur, cv2.CV_32F, 1, 0, ksize=1)) + np.abs(cv2.Sobel(cur, cv2.CV_32F, 0, 1, ksize=1))
+    thr = config.refine_diff_min + 0.5 * config.refine_misreg_px * grad
+    mask = (diff > thr).astype(np.uint8)
+    n, _, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
+    if n <= 1:
+        return np.array([x0, y0, x1, y1])
+    cx0, cy0 = stats[1:, 0] + rx0, stats[1:, 1] + ry0
+    cx1, cy1 = cx0 + stats[1:, 2], cy0 + stats[1:, 3]
+    touch = (cx0 <= x1 + 1) & (cx1 >= x0 - 1) & (cy0 <= y1 + 1) & (cy1 >= y0 - 1)
+    if not touch.any():
+        return np.array([x0, y0, x1, y1])
+    bx0, by0 = min(x0, float(cx0[touch].min())), min(y0, float(cy0[touch].min()))
+    bx1, by1 = max(x1, float(cx1[touch].max())), max(y1, float(cy1[touch].max()))
+    fx, fy = (float(v) for v in flow_px)
+    if fx > 0:
+        bx0 = min(bx0 + fx, x0)
+    else:
+        bx1 = max(bx1 + fx, x1)
+    if fy > 0:
+        by0 = min(by0 + fy, y0)
+    else:
+        by1 = max(by1 + fy, y1)
+    return np.array([bx0, by0, bx1, by1])
+
+
 def cluster_outliers(
-    points_px: np.ndarray, flow_px: np.ndarray, config: DetectConfig, image_size: tuple[int, int]
+    points_px: np.ndarray,
+    flow_px: np.ndarray,
+    config: DetectConfig,
+    image_size: tuple[int, int],
+    frames: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
 ) -> Detections:
     """DBSCAN on outlier corners → filtered boxes.
 
     Features are the positions plus ``flow_weight`` × the residual flow (px/frame), so with a
     weight two adjacent cars moving apart separate. Box = members' bounding box padded by
-    ``pad_px``, clipped to the (w, h) image; kept when it is at least ``border_margin_px`` inside
-    the border and its (padded) sides are within [min_size_px, max_size_px]. ``score`` is the members'
-    mean residual flow magnitude (px/frame): how clearly the blob moves against the background.
+    ``pad_px``, clipped to the (w, h) image, then (given ``frames`` = (grey_prev, grey_cur,
+    H prev→cur), ``refine`` and at most ``refine_max_points`` members) grown by :func:`refine_box`; kept when it is at least
+    ``border_margin_px`` inside the border and its sides are within [min_size_px, max_size_px].
+    ``score`` is the members' mean residual flow magnitude (px/frame): how clearly the blob
+    moves against the background.
     """
     pts = np.asarray(points_px, float).reshape(-1, 2)
     flow = np.asarray(flow_px, float).reshape(-1, 2)
@@ -49,7 +120,9 @@ def cluster_outliers(
     if len(pts) < config.min_points:
         return _empty()
     feats = pts if config.flow_weight == 0 else np.hstack([pts, config.flow_weight * flow])
-    labels = DBSCAN(eps=config.eps_px, min_samples=config.min_points).fit_predict(feats)
+    # Brute force and no re-validation: a few hundred points, where sklearn's checks dominate.
+    with sklearn.config_context(assume_finite=True, skip_parameter_validation=True):
+        labels = DBSCAN(eps=config.eps_px, min_samples=config.min_points, algorithm="brute").fit_predict(feats)
     w, h = image_size
     m = config.border_margin_px
     speed = np.linalg.norm(flow, axis=1)
@@ -59,6 +132,8 @@ def cluster_outliers(
         p = pts[member]
         x0, y0 = np.maximum(p.min(axis=0) - config.pad_px, 0.0)
         x1, y1 = np.minimum(p.max(axis=0) + config.pad_px, (w, h))
+        if frames is not None and config.refine and member.sum() <= config.refine_max_points:
+            x0, y0, x1, y1 = refine_box(np.array([x0, y0, x1, y1]), flow[member].mean(axis=0), *frames, config)
         bw, bh = x1 - x0, y1 - y0
         if x0 < m or y0 < m or x1 > w - m or y1 > h - m:
             continue
@@ -72,13 +147,23 @@ def cluster_outliers(
     return Detections(np.array(boxes, float), np.array(scores, float), np.array(counts, dtype=int))
 
 
-def detect_moving(motion: MotionEstimate, config: DetectConfig, image_size: tuple[int, int]) -> Detections:
-    """Cluster a motion estimate's outliers at their current positions (none without ``H``)."""
+def detect_moving(
+    motion: MotionEstimate,
+    config: DetectConfig,
+    image_size: tuple[int, int],
+    grey_prev: np.ndarray | None = None,
+    grey_cur: np.ndarray | None = None,
+) -> Detections:
+    """Cluster a motion estimate's outliers at their current positions (none without ``H``).
+
+    With both grey images, boxes are refined by :func:`refine_box` (when ``config.refine``).
+    """
     if motion.H is None or not motion.outlier_mask.any():
         return _empty()
     p0 = motion.points_prev_px[motion.outlier_mask]
     p1 = motion.points_cur_px[motion.outlier_mask]
-    return cluster_outliers(p1, p1 - apply_homography(motion.H, p0), config, image_size)
+    frames = None if grey_prev is None or grey_cur is None else (grey_prev, grey_cur, motion.H)
+    return cluster_outliers(p1, p1 - apply_homography(motion.H, p0), config, image_size, frames)
 
 
 @dataclass(frozen=True, slots=True)
@@ -137,11 +222,12 @@ def update_persistence(
     """Advance the candidates by one frame; return the new state and the confirmed detections.
 
     Earlier boxes are carried through ``h_prev_to_cur`` (None: no motion estimate, they stay
-    put) and matched to this frame's blobs by centre distance (<= ``match_dist_px``, closest
-    first): centres still match a small fast car whose boxes no longer overlap. A candidate is
-    confirmed once it has ``confirm_hits`` hits in its last ``window_frames`` frames and stays
-    confirmed until ``max_misses`` consecutive misses drop it. Unmatched blobs start new
-    candidates. Only blobs of confirmed candidates are returned.
+    put) and matched to this frame's blobs by centre distance (<= ``match_dist_px``, closest first): centres still match a small fast car whose
+    boxes no longer overlap. A candidate is confirmed once it has ``confirm_hits`` hits in its
+    last ``window_frames`` frames and stays confirmed until ``max_misses`` consecutive misses
+    drop it. Unmatched blobs start new candidates. Returned: the blobs of confirmed candidates
+    and, with ``coast``, the carried boxes of confirmed candidates missed in this frame but
+    not yet dropped (``n_points`` 0, ``score`` 0): one missed frame does not lose a target.
     """
     carried = carry_boxes(np.array([c.xywh_px for c in state.candidates]).reshape(-1, 4), h_prev_to_cur)
     det_xywh = np.asarray(detections.xywh_px, float).reshape(-1, 4)
@@ -149,6 +235,7 @@ def update_persistence(
     win = config.window_frames
     out: list[Candidate] = []
     emit: list[int] = []
+    coast: list[tuple[float, float, float, float]] = []
     for i, cand in enumerate(state.candidates):
         j = match.get(i)
         if j is None:
@@ -156,6 +243,8 @@ def update_persistence(
                 box = tuple(float(v) for v in carried[i])
                 hits = (cand.hits + (False,))[-win:]
                 out.append(replace(cand, xywh_px=box, hits=hits, misses=cand.misses + 1))
+                if cand.confirmed and config.coast:
+                    coast.append(box)
             continue
         hits = (cand.hits + (True,))[-win:]
         confirmed = cand.confirmed or sum(hits) >= config.confirm_hits
@@ -171,5 +260,10 @@ def update_persistence(
             emit.append(j)
     emit.sort()
     score, n_points = np.asarray(detections.score), np.asarray(detections.n_points)
-    picked = Detections(det_xywh[emit], score[emit], n_points[emit])
+    coast_xywh = np.array(coast, float).reshape(-1, 4)
+    picked = Detections(
+        np.vstack([det_xywh[emit], coast_xywh]),
+        np.concatenate([score[emit], np.zeros(len(coast))]),
+        np.concatenate([n_points[emit], np.zeros(len(coast), dtype=int)]).astype(int),
+    )
     return CandidateSet(tuple(out), next_id), picked

@@ -4,6 +4,12 @@ The corners that do not follow the background homography (residual > k·sigma, e
 paper) are the moving-target candidates that :mod:`tracking.detect` clusters. Pure functions:
 whatever must persist between frames lives in ``Pipeline``.
 
+On top of the paper: FAST also fires on the pixel staircase of straight lines (road edges, lane
+markings), where LK slides along the line (the aperture problem) and the sliding looked like
+motion, both biasing the fit and filling roads with false outliers. Such edge-like corners
+(structure-tensor λmin/λmax below ``min_corner_ratio``) are left out of the fit and judged by
+their residual across the edge only (see :func:`_judge`).
+
 A telemetry prior (image-prev → image-cur homography, e.g. from
 :func:`tracking.geometry.rotation_homography`) can help in three ways, recorded in
 ``MotionEstimate.prior_used``:
@@ -89,32 +95,87 @@ def to_grey(image: np.ndarray) -> np.ndarray:
     return image if image.ndim == 2 else cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
 
 
-def detect_corners(grey: np.ndarray, config: MotionConfig) -> np.ndarray:
-    """FAST corners spread over the image, (n, 2) float32.
+def _structure_tensor_at(
+    grey: np.ndarray, pts_px: np.ndarray, win: int = 5
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Gradient structure tensor at each point: Shi-Tomasi λmin (n,), λmin/λmax (n,) and the
+    unit direction of λmax (n, 2), i.e. the normal of the edge where the ratio is small.
 
-    Keeps the ``per_cell`` strongest per ``cell_px`` square so that strong texture does not
-    starve bland areas (LMedS needs the background to dominate) while each small vehicle still
-    gets a few corners. Over ``max_features``, cell winners go before runners-up and strong
-    before weak, so the cap drops the blandest cells first (rarely those of a contrasted car).
+    Computed at half resolution over ``win``² pixels there (about LK's 9x9 window at full
+    resolution): a quarter of the pixels, and a straight edge's jaggies smooth into the edge.
     """
+    half = cv2.pyrDown(grey)
+    gx = cv2.Sobel(half, cv2.CV_32F, 1, 0, ksize=1)
+    gy = cv2.Sobel(half, cv2.CV_32F, 0, 1, ksize=1)
+    ix = np.minimum((np.asarray(pts_px) * 0.5).astype(np.intp), [half.shape[1] - 1, half.shape[0] - 1])
+    a, b, d = (
+        cv2.boxFilter(cv2.multiply(u, v), -1, (win, win), normalize=False)[ix[:, 1], ix[:, 0]].astype(np.float64)
+        for u, v in ((gx, gx), (gx, gy), (gy, gy))
+    )
+    mean = (a + d) / 2
+    disc = np.sqrt(np.maximum(mean * mean - (a * d - b * b), 0.0))
+    lam_min = mean - disc
+    ratio = np.where(mean > 0, lam_min / np.maximum(mean + disc, 1e-12), 0.0)
+    theta = 0.5 * np.arctan2(2 * b, a - d)
+    return lam_min, ratio, np.column_stack([np.cos(theta), np.sin(theta)])
+
+
+def _select_corners(grey: np.ndarray, config: MotionConfig) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`detect_corners` plus each corner's edge normal (n, 2), NaN for corner-like ones."""
     kps = cv2.FastFeatureDetector_create(config.fast_threshold, True).detect(grey)
     if not kps:
-        return np.zeros((0, 2), np.float32)
+        return np.zeros((0, 2), np.float32), np.zeros((0, 2))
     pts = cv2.KeyPoint_convert(kps)
-    # FAST scores are integers in [0, 255]: one integer sort key = (cell, strongest first).
-    score = np.fromiter((k.response for k in kps), np.float32, len(kps))
-    weak = 255 - np.clip(score, 0, 255).astype(np.int64)
+    strength, ratio, normal = _structure_tensor_at(grey, pts)
     col_row = (pts // config.cell_px).astype(np.int64)
     cell = col_row[:, 1] * (grey.shape[1] // config.cell_px + 1) + col_row[:, 0]
-    order = np.argsort(cell * 256 + weak, kind="stable")
+    order = np.lexsort((-strength, cell))  # by cell, strongest first within a cell
     c = cell[order]
     starts = np.flatnonzero(np.r_[True, c[1:] != c[:-1]])
     rank = np.arange(len(c)) - np.repeat(starts, np.diff(np.r_[starts, len(c)]))
     sel = rank < config.per_cell
     keep = order[sel]
     if len(keep) > config.max_features:
-        keep = keep[np.argsort(rank[sel] * 256 + weak[keep], kind="stable")[: config.max_features]]
-    return np.ascontiguousarray(pts[keep])
+        keep = keep[np.lexsort((-strength[keep], rank[sel]))[: config.max_features]]
+    normal = np.where((ratio < config.min_corner_ratio)[:, None], normal, np.nan)
+    return np.ascontiguousarray(pts[keep]), normal[keep]
+
+
+def detect_corners(grey: np.ndarray, config: MotionConfig) -> np.ndarray:
+    """FAST corners spread over the image, (n, 2) float32.
+
+    Keeps the ``per_cell`` strongest (Shi-Tomasi λmin, what LK's accuracy depends on, rather
+    than FAST's contrast score) per ``cell_px`` square so that strong texture does not starve
+    bland areas (LMedS needs the background to dominate) while each small vehicle still gets a
+    few corners. Over ``max_features``, cell winners go before runners-up and strong before weak.
+    """
+    return _select_corners(grey, config)[0]
+
+
+def _track(
+    grey_prev: np.ndarray,
+    grey_cur: np.ndarray,
+    pts_prev_px: np.ndarray,
+    config: MotionConfig,
+    guess_cur_px: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`track_corners` as (survivor mask (n,), current positions (n, 2) of all points)."""
+    p0 = pts_prev_px.reshape(-1, 1, 2)
+    # A seed already holds the large motion: LK only has to absorb its error.
+    level = config.lk_max_level if guess_cur_px is None else min(config.lk_max_level, config.lk_seeded_max_level)
+    kw = dict(
+        winSize=(config.lk_win_px, config.lk_win_px),
+        maxLevel=level,
+        criteria=(cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, config.lk_max_iter, 0.03),
+        flags=cv2.OPTFLOW_USE_INITIAL_FLOW,
+    )
+    seed = p0.copy() if guess_cur_px is None else guess_cur_px.reshape(-1, 1, 2).astype(np.float32)
+    p1, st1, _ = cv2.calcOpticalFlowPyrLK(grey_prev, grey_cur, p0, seed, **kw)
+    back = (p1 - (seed - p0)).astype(np.float32)
+    p0b, st2, _ = cv2.calcOpticalFlowPyrLK(grey_cur, grey_prev, p1, back, **kw)
+    fb = np.linalg.norm((p0b - p0).reshape(-1, 2), axis=1)
+    good = (st1.ravel() == 1) & (st2.ravel() == 1) & (fb < config.fb_max_px)
+    return good, p1.reshape(-1, 2)
 
 
 def track_corners(
@@ -127,23 +188,11 @@ def track_corners(
     """LK forward, then backward; keep tracks that return within ``fb_max_px``.
 
     ``guess_cur_px`` seeds the forward pass (OPTFLOW_USE_INITIAL_FLOW); the backward pass is
-    seeded with the same displacement reversed, so a large seeded pan is checked fairly.
-    Returns the surviving ``(pts_prev_px, pts_cur_px)``.
+    seeded with the same displacement reversed, so a large seeded pan is checked fairly. Seeded
+    passes use at most ``lk_seeded_max_level`` pyramid levels. Returns the surviving ``(pts_prev_px, pts_cur_px)``.
     """
-    p0 = pts_prev_px.reshape(-1, 1, 2)
-    kw = dict(
-        winSize=(config.lk_win_px, config.lk_win_px),
-        maxLevel=config.lk_max_level,
-        criteria=(cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, config.lk_max_iter, 0.03),
-        flags=cv2.OPTFLOW_USE_INITIAL_FLOW,
-    )
-    seed = p0.copy() if guess_cur_px is None else guess_cur_px.reshape(-1, 1, 2).astype(np.float32)
-    p1, st1, _ = cv2.calcOpticalFlowPyrLK(grey_prev, grey_cur, p0, seed, **kw)
-    back = (p1 - (seed - p0)).astype(np.float32)
-    p0b, st2, _ = cv2.calcOpticalFlowPyrLK(grey_cur, grey_prev, p1, back, **kw)
-    fb = np.linalg.norm((p0b - p0).reshape(-1, 2), axis=1)
-    good = (st1.ravel() == 1) & (st2.ravel() == 1) & (fb < config.fb_max_px)
-    return pts_prev_px[good], p1.reshape(-1, 2)[good]
+    good, p1 = _track(grey_prev, grey_cur, pts_prev_px, config, guess_cur_px)
+    return pts_prev_px[good], p1[good]
 
 
 def robust_sigma(residual_px: np.ndarray) -> float:
@@ -180,13 +229,24 @@ _Judged = tuple[np.ndarray, float, np.ndarray]
 
 
 def _judge(
-    h: np.ndarray, p0: np.ndarray, p1: np.ndarray, config: MotionConfig, background: np.ndarray | None = None
+    h: np.ndarray,
+    p0: np.ndarray,
+    p1: np.ndarray,
+    config: MotionConfig,
+    background: np.ndarray | None = None,
+    edge_normal: np.ndarray | None = None,
 ) -> _Judged:
     """Residuals under ``h``, robust sigma (floored) and the outlier mask.
 
-    ``background`` picks the points sigma is estimated on (default: all, as in eq. (1)).
+    ``background`` picks the points sigma is estimated on (default: all, as in eq. (1)). Where
+    ``edge_normal`` is finite the corner lies on a straight edge, along which LK may slide
+    (the aperture problem): only the residual across the edge is trusted there.
     """
-    residual = np.linalg.norm(apply_homography(h, p0) - p1, axis=1)
+    r = p1 - apply_homography(h, p0)
+    residual = np.linalg.norm(r, axis=1)
+    if edge_normal is not None:
+        edge = np.isfinite(edge_normal[:, 0])
+        residual[edge] = np.abs(np.einsum("ij,ij->i", r[edge], edge_normal[edge]))
     sigma = robust_sigma(residual if background is None else residual[background])
     if np.isnan(sigma):
         return residual, sigma, np.zeros(len(p0), bool)
@@ -203,18 +263,24 @@ def _result(
     status: MotionStatus,
     config: MotionConfig,
     judged: _Judged | None = None,
+    edge_normal: np.ndarray | None = None,
 ) -> MotionEstimate:
     p0 = np.asarray(p0, np.float64).reshape(-1, 2)
     p1 = np.asarray(p1, np.float64).reshape(-1, 2)
     if h is None:
         residual, sigma, outlier = np.full(len(p0), np.nan), float("nan"), np.zeros(len(p0), bool)
     else:
-        residual, sigma, outlier = judged if judged is not None else _judge(h, p0, p1, config)
+        residual, sigma, outlier = judged if judged is not None else _judge(h, p0, p1, config, None, edge_normal)
     return MotionEstimate(
         H=h, n_features=n_features, n_inliers=int(np.count_nonzero(~outlier)) if h is not None else 0,
         points_prev_px=p0, points_cur_px=p1, residual_px=residual, outlier_mask=outlier,
         sigma_px=sigma, prior_used=prior_used, status=status, ok=h is not None,
     )
+
+
+def _spread_subset(n: int, cap: int) -> np.ndarray:
+    """At most ``cap`` indices spread evenly over ``range(n)`` (corners come cell by cell)."""
+    return np.arange(n) if n <= cap else np.unique(np.linspace(0, n - 1, cap).round().astype(np.intp))
 
 
 def estimate_motion(
@@ -225,6 +291,11 @@ def estimate_motion(
 ) -> MotionEstimate:
     """Background homography prev → cur with its residuals and outliers.
 
+    Corners on straight edges (see :func:`_judge`) are left out of the fit when enough others
+    remain, and judged by their residual across the edge only. LMedS runs on at most
+    ``lmeds_max_points`` corners spread over the image (its cost grows with the point count;
+    the median does not need them all); every corner is then judged against the fit.
+
     Never raises on content (blank, textureless, different sizes): those come back as a
     ``status`` with ``ok=False`` (or a confident prior standing in). Raises ``ValueError`` only
     for images that are not uint8 grey/BGR.
@@ -233,39 +304,48 @@ def estimate_motion(
     none2 = np.zeros((0, 2))
     use = PriorUse.NONE if prior is None else PriorUse.SEEDED
 
-    def fail(status: MotionStatus, n_feat: int, p0: np.ndarray, p1: np.ndarray) -> MotionEstimate:
+    def fail(
+        status: MotionStatus, n_feat: int, p0: np.ndarray, p1: np.ndarray, normal: np.ndarray | None = None
+    ) -> MotionEstimate:
         if prior is not None and prior.confident and status != MotionStatus.SIZE_MISMATCH:
-            return _result(np.asarray(prior.H, float), n_feat, p0, p1, PriorUse.STOOD_IN, status, config)
+            return _result(
+                np.asarray(prior.H, float), n_feat, p0, p1, PriorUse.STOOD_IN, status, config, edge_normal=normal
+            )
         return _result(None, n_feat, p0, p1, use, status, config)
 
     if g0.shape != g1.shape:
         return fail(MotionStatus.SIZE_MISMATCH, 0, none2, none2)
     size = (g0.shape[1], g0.shape[0])
-    pts = detect_corners(g0, config)
+    pts, normal = _select_corners(g0, config)
     n_feat = len(pts)
     if n_feat < config.min_features:
         return fail(MotionStatus.TOO_FEW_FEATURES, n_feat, none2, none2)
 
     if prior is None:
-        p0, p1 = track_corners(g0, g1, pts, config)
+        good, p1 = _track(g0, g1, pts, config)
     else:
-        p0, p1 = track_corners(g0, g1, pts, config, apply_homography(prior.H, pts))
-        if len(p0) < n_feat // 2:  # the seed lost most corners: does the image disagree?
-            q0, q1 = track_corners(g0, g1, pts, config)
-            if len(q0) > len(p0):
-                p0, p1, use = q0, q1, PriorUse.REJECTED
+        good, p1 = _track(g0, g1, pts, config, apply_homography(prior.H, pts))
+        if np.count_nonzero(good) < n_feat // 2:  # the seed lost most corners: does the image disagree?
+            good2, q1 = _track(g0, g1, pts, config)
+            if np.count_nonzero(good2) > np.count_nonzero(good):
+                good, p1, use = good2, q1, PriorUse.REJECTED
+    p0, p1, normal = pts[good], p1[good], normal[good]
     if len(p0) < config.min_tracked:
-        return fail(MotionStatus.TOO_FEW_TRACKED, n_feat, p0, p1)
+        return fail(MotionStatus.TOO_FEW_TRACKED, n_feat, p0, p1, normal)
 
-    h, _ = cv2.findHomography(p0, p1, cv2.LMEDS)
+    fit = np.flatnonzero(np.isnan(normal[:, 0]))
+    if len(fit) < config.min_tracked:
+        fit = np.arange(len(p0))
+    fit = fit[_spread_subset(len(fit), config.lmeds_max_points)]
+    h, _ = cv2.findHomography(p0[fit], p1[fit], cv2.LMEDS)
     if not _plausible(h, size):
-        return fail(MotionStatus.DEGENERATE, n_feat, p0, p1)
+        return fail(MotionStatus.DEGENERATE, n_feat, p0, p1, normal)
     h = h / h[2, 2]
-    judged = _judge(h, p0, p1, config)
+    judged = _judge(h, p0, p1, config, None, normal)
     if np.count_nonzero(~judged[2]) < config.min_tracked:
-        return fail(MotionStatus.TOO_FEW_INLIERS, n_feat, p0, p1)
+        return fail(MotionStatus.TOO_FEW_INLIERS, n_feat, p0, p1, normal)
     if judged[1] > config.max_sigma_px:
-        return fail(MotionStatus.POOR_FIT, n_feat, p0, p1)
+        return fail(MotionStatus.POOR_FIT, n_feat, p0, p1, normal)
 
     if prior is not None and prior.confident and use == PriorUse.SEEDED:
         bound = config.prior_max_disagreement_px
@@ -274,7 +354,7 @@ def estimate_motion(
             if np.mean(fits_prior) >= config.prior_min_support:
                 # LMedS followed something else; sigma comes from the prior's background.
                 h, use = np.asarray(prior.H, float), PriorUse.VETOED_ESTIMATE_USED_PRIOR
-                judged = _judge(h, p0, p1, config, fits_prior)
+                judged = _judge(h, p0, p1, config, fits_prior, normal)
             else:
                 use = PriorUse.REJECTED
     return _result(h, n_feat, p0, p1, use, MotionStatus.OK, config, judged)

@@ -1,0 +1,93 @@
+"""Shared writer of ``docs/benchmarks.md``: each bench script owns one marked section.
+
+A section is the text between ``<!-- {key}:start -->`` and ``<!-- {key}:end -->``; rewriting
+one leaves the others (and anything written by hand outside the markers) untouched, so several
+benchmarks can share the file and each can be re-run on its own.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import os
+import platform
+import subprocess
+from pathlib import Path
+
+__all__ = ["BENCHMARKS_MD", "HEADER", "write_section", "provenance"]
+
+BENCHMARKS_MD = Path(__file__).resolve().parent.parent / "docs" / "benchmarks.md"
+"""The project's benchmark page (docs/benchmarks.md)."""
+
+HEADER = (
+    "# Benchmarks\n\n"
+    "Measured results of the `bench.*` scripts. Each section is rewritten by the script named in it\n"
+    "(between its `<!-- key:start/end -->` markers); edit outside the markers only.\n"
+)
+
+
+def _markers(key: str) -> tuple[str, str]:
+    if not key or any(c in key for c in "<>\n") or "-->" in key:
+        raise ValueError(f"section key: expected a short name without '<', '>' or newlines, got {key!r}")
+    return f"<!-- {key}:start -->", f"<!-- {key}:end -->"
+
+
+def write_section(path: Path, key: str, markdown: str) -> None:
+    """Replace the ``key`` section of ``path`` with ``markdown`` (append it if absent).
+
+    Creates the file with :data:`HEADER` when missing. Raises ``ValueError`` when the file has
+    a start marker without its end marker (or the reverse), rather than guess what to replace.
+    """
+    path = Path(path)
+    start, end = _markers(key)
+    block = f"{start}\n{markdown.strip()}\n{end}"
+    text = path.read_text(encoding="utf-8") if path.exists() else HEADER
+    i, j = text.find(start), text.find(end)
+    if (i < 0) != (j < 0) or (i >= 0 and j < i):
+        raise ValueError(f"{path}: section {key!r} has unbalanced markers; fix the file by hand")
+    if i >= 0:
+        text = text[:i] + block + text[j + len(end):]
+    else:
+        text = text.rstrip("\n") + "\n\n" + block + "\n"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(text, encoding="utf-8")
+
+
+def _git_commit(cwd: Path) -> str:
+    try:
+        out = subprocess.run(
+            ["git", "rev-parse", "--short", "HEAD"], cwd=cwd, capture_output=True, text=True, timeout=5, check=False
+        )
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+    if out.returncode != 0:
+        return "unknown"
+    commit = out.stdout.strip()
+    dirty = subprocess.run(
+        ["git", "status", "--porcelain", "--untracked-files=no"], cwd=cwd, capture_output=True, text=True, timeout=5,
+        check=False,
+    )
+    return commit + (" (with uncommitted changes)" if dirty.returncode == 0 and dirty.stdout.strip() else "")
+
+
+def _cpu_name() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
+def provenance(command: str, now: _dt.datetime | None = None) -> str:
+    """A markdown line saying where, when, at which commit and with which ``command`` a result was made."""
+    now = now or _dt.datetime.now().astimezone()
+    root = Path(__file__).resolve().parent.parent
+    machine = (
+        f"{_cpu_name()}, {os.cpu_count()} logical CPUs, {platform.system()} {platform.release()}, "
+        f"Python {platform.python_version()}"
+    )
+    return (
+        f"*Machine:* {machine}. *Date:* {now:%Y-%m-%d %H:%M %Z}. *Commit:* `{_git_commit(root)}`. "
+        f"*Command:* `{command}`."
+    )

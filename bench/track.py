@@ -1,0 +1,210 @@
+"""Multi-target tracking benchmark: ``python -m bench.track [--json] [--scenarios ...] [--frames N]``.
+
+* Every simulated scenario: MOTA, IDF1, ID switches, fragmentations (py-motmetrics, IoU 0.5)
+  of the confirmed tracks against the simulator's ground truth (rows with conf 1), with the
+  telemetry prior.
+* egtest01 (frames resized to 640x480, automatic initialisation) and truck4: the paper's recall
+  and average overlap with the initialisation delay and mean IoU, beside the paper's MTD row and
+  OpenCV's trackers initialised with the ground-truth box, run on the same frames in this run.
+
+This configuration (no P-N learning) is the paper's MTD baseline. Tables go to
+docs/benchmarks.md (section ``bench.track``) unless ``--frames`` shortens the runs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from bench.datasets import DatasetError, data_root, read_uav123_groundtruth, read_vivid_groundtruth, require_sequence
+from bench.report import BENCHMARKS_MD, provenance, write_section
+from tracking.evaluation import mot_metrics, score_auto_initialised, score_single_target
+from tracking.motion import HomographyPrior
+from tracking.pipeline import Pipeline
+from tracking.tracker import TrackState
+
+__all__ = ["run_sim", "run_source", "main"]
+
+PUBLISHED = {"egtest01": {"name": "paper MTD (Eglin1)", "recall": 1.0, "overlap_pct": 83.8}}
+_PUBLISH = (TrackState.CONFIRMED, TrackState.COASTING)
+
+
+@dataclass(frozen=True, slots=True)
+class RunOutput:
+    rows: np.ndarray  # (m, 6) frame (0-based), id, x, y, w, h of published tracks
+    n_frames: int
+    ms_per_frame: float
+
+
+def _published(result, k: int) -> list[list[float]]:
+    return [[k, t.id, *t.xywh_px] for t in result.tracks if t.state in _PUBLISH]
+
+
+def _progress(label: str, k: int, n: int) -> None:
+    if n and (k + 1) % max(1, n // 10) == 0 or k + 1 == n:
+        print(f"{label}: {k + 1}/{n} frames", file=sys.stderr)
+
+
+def run_sim(name: str, seed: int, n_frames: int | None) -> tuple[RunOutput, np.ndarray]:
+    """Our tracker on a simulated scenario; returns its rows and the ground-truth rows."""
+    from sitl.render import Simulator
+    from sitl.scenarios import build
+    from sitl.telemetry import telemetry_at_frames
+    from tracking.prior import homography_prior
+    from tracking.types import Frame
+
+    sc = build(name, seed=seed, n_frames=n_frames)
+    sim = Simulator(sc)
+    tel = telemetry_at_frames(sc)
+    r_bc = sc.flight.mount.r_body_from_cam()
+    pipe = Pipeline()
+    rows, gt, ms = [], [], []
+    for k in range(sc.n_frames):
+        f = sim.render(k)
+        prior = HomographyPrior(homography_prior(sim.k, r_bc, tel[k - 1], tel[k]), confident=True) if k else None
+        t0 = time.perf_counter()
+        res = pipe.step(Frame(k, f.t_ns, f.image_bgr), prior)
+        ms.append((time.perf_counter() - t0) * 1e3)
+        rows += _published(res, k)
+        t = f.truth
+        for vid, box, vis, iv in zip(t.ids, t.xywh_px, t.visibility, t.in_view):
+            if iv and vis > 0:
+                gt.append([k, vid, *box])
+        _progress(f"bench.track {name}", k, sc.n_frames)
+    return RunOutput(np.array(rows, float).reshape(-1, 6), sc.n_frames, float(np.median(ms))), np.array(gt, float).reshape(-1, 6)
+
+
+def run_source(uri: str, resize: tuple[int, int] | None, n_frames: int | None) -> RunOutput:
+    from companion.sources import open_source
+
+    pipe = Pipeline()
+    rows, ms, n = [], [], 0
+    with open_source(uri, resize=resize) as src:
+        total = src.info.n_frames if n_frames is None else min(n_frames, src.info.n_frames or n_frames)
+        for frame in src:
+            if n_frames is not None and frame.index >= n_frames:
+                break
+            t0 = time.perf_counter()
+            res = pipe.step(frame)
+            ms.append((time.perf_counter() - t0) * 1e3)
+            rows += _published(res, frame.index)
+            n += 1
+            _progress(f"bench.track {uri}", frame.index, total or 0)
+    return RunOutput(np.array(rows, float).reshape(-1, 6), n, float(np.median(ms)))
+
+
+def _real_sequences(root: Path | None) -> list[dict]:
+    """egtest01 at 640x480 (the paper's grid) and truck4 at its native 1280x720."""
+    out = []
+    try:
+        seq = require_sequence("vivid/egtest01", root=root)
+        out.append({"name": "egtest01", "uri": f"file:{seq.video_path}", "resize": (640, 480), "fps": 25.0,
+                    "gt": read_vivid_groundtruth(seq.groundtruth_path),
+                    "peer_frames": {"kind": "video", "path": str(seq.video_path), "resize": [640, 480]}})
+    except DatasetError as e:
+        print(f"bench.track: skipping egtest01: {e}", file=sys.stderr)
+    try:
+        seq = require_sequence("uav123/truck4", root=root)
+        paths = sorted(str(p) for p in Path(seq.frames_dir).glob("*.jpg"))
+        out.append({"name": "truck4", "uri": f"images:{seq.frames_dir}?fps=10", "resize": None, "fps": 10.0,
+                    "gt": read_uav123_groundtruth(seq.groundtruth_path),
+                    "peer_frames": {"kind": "images", "paths": paths, "resize": None}})
+    except DatasetError as e:
+        print(f"bench.track: skipping truck4: {e}", file=sys.stderr)
+    return out
+
+
+def _fmt(v, spec: str = ".2f") -> str:
+    return "—" if v is None or (isinstance(v, float) and not np.isfinite(v)) else format(v, spec)
+
+
+def main(argv: list[str] | None = None) -> int:
+    from sitl.scenarios import names
+
+    p = argparse.ArgumentParser(prog="python -m bench.track", description=__doc__.splitlines()[0])
+    p.add_argument("--json", action="store_true", help="print one JSON object keyed by sequence")
+    p.add_argument("--scenarios", default=",".join(names()), help="comma-separated simulated scenarios")
+    p.add_argument("--frames", type=int, default=None, help="shorten every run (docs are then not written)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--no-real", action="store_true", help="skip the real sequences")
+    p.add_argument("--no-peers", action="store_true", help="skip OpenCV's trackers")
+    p.add_argument("--data", type=Path, default=None, help="data root (default: $UAV_COMPANION_DATA or ../shared/data)")
+    args = p.parse_args(argv)
+    cv2.setNumThreads(1)
+    result: dict[str, dict] = {}
+    sim_lines = ["| scenario | frames | MOTA | IDF1 | ID switches | fragmentations | precision | recall | ms/frame |", "|---|---|---|---|---|---|---|---|---|"]
+    for name in [s for s in args.scenarios.split(",") if s]:
+        out, gt = run_sim(name, args.seed, args.frames)
+        m = mot_metrics(gt, out.rows).as_dict()
+        m["ms_per_frame"] = out.ms_per_frame
+        result[name] = m
+        sim_lines.append(f"| {name} | {out.n_frames} | {_fmt(m['mota'])} | {_fmt(m['idf1'])} | {m['id_switches']} | {m['fragmentations']} | {_fmt(m['precision'])} | {_fmt(m['recall'])} | {out.ms_per_frame:.1f} |")
+    real_lines = ["| sequence | tracker | recall | recall (all frames) | init frames | overlap % | mean IoU | fps |", "|---|---|---|---|---|---|---|---|"]
+    if not args.no_real:
+        for seq in _real_sequences(args.data or data_root()):
+            gt = seq["gt"] if args.frames is None else seq["gt"][: args.frames]
+            out = run_source(seq["uri"], seq["resize"], args.frames)
+            s = score_auto_initialised(gt, out.rows).as_dict()
+            s["fps"] = 1e3 / out.ms_per_frame
+            entry = {"ours_mtd": s}
+            real_lines.append(f"| {seq['name']} | ours, MTD configuration (auto-init) | {_fmt(s['recall'])} | {_fmt(s['recall_all'])} | {_fmt(s['init_frames'], 'd')} | {_fmt(s['overlap_pct'], '.1f')} | {_fmt(s['mean_iou'])} | {s['fps']:.0f} |")
+            if seq["name"] in PUBLISHED:
+                pub = PUBLISHED[seq["name"]]
+                real_lines.append(f"| {seq['name']} | {pub['name']}, published | {pub['recall']:.2f} | — | — | {pub['overlap_pct']:.1f} | — | — |")
+            if not args.no_peers:
+                from bench.peers import run_peers
+
+                spec = dict(seq["peer_frames"])
+                if args.frames is not None and spec["kind"] == "images":
+                    spec["paths"] = spec["paths"][: args.frames]
+                peers = run_peers(spec, gt[0])
+                for pname, res in peers.items():
+                    boxes = res["boxes"][: len(gt)]
+                    boxes = np.vstack([boxes, np.full((len(gt) - len(boxes), 4), np.nan)])
+                    ps = score_single_target(gt, boxes).as_dict()
+                    ps["fps"] = res["fps"]
+                    entry[pname] = ps
+                    shown = ps if ps["tracked_frames"] > 1 else {**ps, "overlap_pct": None, "mean_iou": None}
+                    real_lines.append(f"| {seq['name']} | OpenCV {pname} (GT-initialised) | {_fmt(ps['recall'])} | {_fmt(ps['recall_all'])} | 0 | {_fmt(shown['overlap_pct'], '.1f')} | {_fmt(shown['mean_iou'])} | {_fmt(ps['fps'], '.0f')} |")
+            result[seq["name"]] = entry
+    if args.json:
+        print(json.dumps(result, allow_nan=False))
+    else:
+        print("\n".join(sim_lines))
+        if len(real_lines) > 2:
+            print()
+            print("\n".join(real_lines))
+    if args.frames is None:
+        cmd = "python -m bench.track" + (" " + " ".join(argv) if argv else "")
+        md = [
+            "## Tracking: the MTD baseline (`python -m bench.track`)",
+            "",
+            provenance(cmd),
+            "",
+            "Simulated scenarios, confirmed and coasting tracks against all visible vehicles (IoU >= 0.5), telemetry prior on:",
+            "",
+            *sim_lines,
+        ]
+        if len(real_lines) > 2:
+            md += [
+                "",
+                "Real sequences, the paper's metrics (recall before drift, average overlap |track ∩ gt| / |gt|) with mean IoU beside it. "
+                "Ours is initialised automatically: the target is the first confirmed track with IoU >= 0.3, a change of ID is drift, "
+                "`recall` counts from initialisation and `recall (all frames)` over the whole sequence. "
+                "Peers are initialised with the ground-truth box on frame 0; '—' overlap means the peer lost the target at once.",
+                "",
+                *real_lines,
+            ]
+        write_section(BENCHMARKS_MD, "bench.track", "\n".join(md))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,39 @@
+"""docs/benchmarks.md sections: each script rewrites only its own."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from bench.report import HEADER, provenance, write_section
+
+
+def test_sections_are_created_replaced_and_kept_apart(tmp_path: Path) -> None:
+    md = tmp_path / "docs" / "benchmarks.md"
+    write_section(md, "bench.a", "A1")
+    assert md.read_text().startswith(HEADER)
+    write_section(md, "bench.b", "B1\n")
+    write_section(md, "bench.a", "A2 | table")
+    text = md.read_text()
+    assert "A1" not in text and "<!-- bench.a:start -->\nA2 | table\n<!-- bench.a:end -->" in text
+    assert "<!-- bench.b:start -->\nB1\n<!-- bench.b:end -->" in text
+    assert text.index("bench.a:start") < text.index("bench.b:start")  # replaced in place
+    # Hand-written text outside the markers survives a rewrite.
+    md.write_text(text + "\nNotes by hand.\n")
+    write_section(md, "bench.b", "B2")
+    assert md.read_text().endswith("Notes by hand.\n") and "B1" not in md.read_text()
+
+
+def test_unbalanced_markers_and_bad_keys_are_refused(tmp_path: Path) -> None:
+    md = tmp_path / "benchmarks.md"
+    md.write_text(HEADER + "<!-- bench.a:start -->\nhalf a section\n")
+    with pytest.raises(ValueError, match="unbalanced"):
+        write_section(md, "bench.a", "x")
+    with pytest.raises(ValueError, match="section key"):
+        write_section(md, "a-->b", "x")
+
+
+def test_provenance_names_the_command() -> None:
+    line = provenance("python -m bench.detect --no-real")
+    assert "*Command:* `python -m bench.detect --no-real`" in line and "*Commit:*" in line and "*Machine:*" in line
