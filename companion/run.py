@@ -70,6 +70,7 @@ def run_sim_demo(uri: str, max_frames: int | None = None, out=sys.stdout) -> int
     progress = Progress(f"flying sim:{sc.name}", n)
     t0 = time.monotonic()
     n_ok = n_det = n_hit = n_targets = 0
+    track_ids: set[int] = set()
     ms = []
     for k in range(n):
         f = sim.render(k)
@@ -81,6 +82,7 @@ def run_sim_demo(uri: str, max_frames: int | None = None, out=sys.stdout) -> int
         targets = t.xywh_px[t.in_view & t.moving & (t.visibility >= 0.5)]
         n_targets += len(targets)
         n_det += len(res.detections)
+        track_ids.update(tr.id for tr in res.tracks if tr.state.value in ("confirmed", "coasting"))
         if len(targets) and len(res.detections):
             n_hit += int(np.sum(iou_matrix(targets, res.detections.xywh_px).max(axis=1) >= 0.3))
         progress.update(k + 1)
@@ -89,7 +91,8 @@ def run_sim_demo(uri: str, max_frames: int | None = None, out=sys.stdout) -> int
         f"sim:{sc.name} seed {sc.seed}: {n} frames in {dt:.1f} s including rendering; "
         f"pipeline {np.median(ms):.1f} ms/frame (median)\n"
         f"  motion estimated in {n_ok}/{max(n - 1, 1)} frame pairs; {n_det / n:.1f} detections per frame; "
-        f"{n_hit}/{n_targets} visible moving vehicle-frames covered by a detection (IoU >= 0.3)",
+        f"{n_hit}/{n_targets} visible moving vehicle-frames covered by a detection (IoU >= 0.3)\n"
+        f"  {len(track_ids)} track IDs confirmed for {len(sc.vehicles)} simulated vehicles",
         file=out,
     )
     return 0

@@ -11,13 +11,9 @@ import math
 import numbers
 from dataclasses import dataclass, field
 
+from tracking.config import _require
+
 __all__ = ["AssociationConfig", "KalmanConfig", "TrackerConfig"]
-
-
-def _require(obj: object, name: str, ok: bool, allowed: str) -> None:
-    """Raise ``ValueError("Cls.field must be <allowed>, got <value>")`` unless ``ok``."""
-    if not ok:
-        raise ValueError(f"{type(obj).__name__}.{name} must be {allowed}, got {getattr(obj, name)!r}")
 
 
 def _finite(v: object) -> bool:
