@@ -120,9 +120,11 @@ def cluster_outliers(
     if len(pts) < config.min_points:
         return _empty()
     feats = pts if config.flow_weight == 0 else np.hstack([pts, config.flow_weight * flow])
-    # Brute force and no re-validation: a few hundred points, where sklearn's checks dominate.
+    # A k-d tree, not brute force: sklearn's brute-force radius search runs on an OpenMP pool whose
+    # waiting threads cost ~10 ms per call on a loaded CPU. No re-validation: with a few hundred
+    # points sklearn's checks would dominate.
     with sklearn.config_context(assume_finite=True, skip_parameter_validation=True):
-        labels = DBSCAN(eps=config.eps_px, min_samples=config.min_points, algorithm="brute").fit_predict(feats)
+        labels = DBSCAN(eps=config.eps_px, min_samples=config.min_points, algorithm="kd_tree").fit_predict(feats)
     w, h = image_size
     m = config.border_margin_px
     speed = np.linalg.norm(flow, axis=1)
