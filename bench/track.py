@@ -33,7 +33,7 @@ from tracking.tracker import TrackState
 __all__ = ["run_sim", "run_source", "main"]
 
 PUBLISHED = {"egtest01": {"name": "paper MTD (Eglin1)", "recall": 1.0, "overlap_pct": 83.8}}
-_PUBLISH = (TrackState.CONFIRMED, TrackState.COASTING)
+_PUBLISH = (TrackState.CONFIRMED,)  # what --tracks-out writes: tracks corrected this frame
 
 
 @dataclass(frozen=True, slots=True)
@@ -69,9 +69,9 @@ def run_sim(name: str, seed: int, n_frames: int | None) -> tuple[RunOutput, np.n
     for k in range(sc.n_frames):
         f = sim.render(k)
         prior = HomographyPrior(homography_prior(sim.k, r_bc, tel[k - 1], tel[k]), confident=True) if k else None
-        t0 = time.perf_counter()
+        t0 = time.thread_time()
         res = pipe.step(Frame(k, f.t_ns, f.image_bgr), prior)
-        ms.append((time.perf_counter() - t0) * 1e3)
+        ms.append((time.thread_time() - t0) * 1e3)  # CPU time: other load stays out
         rows += _published(res, k)
         t = f.truth
         for vid, box, vis, iv in zip(t.ids, t.xywh_px, t.visibility, t.in_view):
@@ -91,9 +91,9 @@ def run_source(uri: str, resize: tuple[int, int] | None, n_frames: int | None) -
         for frame in src:
             if n_frames is not None and frame.index >= n_frames:
                 break
-            t0 = time.perf_counter()
+            t0 = time.thread_time()
             res = pipe.step(frame)
-            ms.append((time.perf_counter() - t0) * 1e3)
+            ms.append((time.thread_time() - t0) * 1e3)  # CPU time: other load stays out
             rows += _published(res, frame.index)
             n += 1
             _progress(f"bench.track {uri}", frame.index, total or 0)
@@ -139,13 +139,20 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     cv2.setNumThreads(1)
     result: dict[str, dict] = {}
-    sim_lines = ["| scenario | frames | MOTA | IDF1 | ID switches | fragmentations | precision | recall | ms/frame |", "|---|---|---|---|---|---|---|---|---|"]
+    sim_lines = [
+        "| scenario | frames | MOTA | IDF1 | ID switches | fragmentations | precision | recall | MOTA @0.3 | IDF1 @0.3 | ms/frame |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
     for name in [s for s in args.scenarios.split(",") if s]:
         out, gt = run_sim(name, args.seed, args.frames)
         m = mot_metrics(gt, out.rows).as_dict()
-        m["ms_per_frame"] = out.ms_per_frame
+        loose = mot_metrics(gt, out.rows, iou_threshold=0.3).as_dict()
+        m.update(ms_per_frame=out.ms_per_frame, mota_iou03=loose["mota"], idf1_iou03=loose["idf1"])
         result[name] = m
-        sim_lines.append(f"| {name} | {out.n_frames} | {_fmt(m['mota'])} | {_fmt(m['idf1'])} | {m['id_switches']} | {m['fragmentations']} | {_fmt(m['precision'])} | {_fmt(m['recall'])} | {out.ms_per_frame:.1f} |")
+        sim_lines.append(
+            f"| {name} | {out.n_frames} | {_fmt(m['mota'])} | {_fmt(m['idf1'])} | {m['id_switches']} | {m['fragmentations']} | "
+            f"{_fmt(m['precision'])} | {_fmt(m['recall'])} | {_fmt(loose['mota'])} | {_fmt(loose['idf1'])} | {out.ms_per_frame:.1f} |"
+        )
     real_lines = ["| sequence | tracker | recall | recall (all frames) | init frames | overlap % | mean IoU | fps |", "|---|---|---|---|---|---|---|---|"]
     if not args.no_real:
         for seq in _real_sequences(args.data or data_root()):
@@ -188,7 +195,10 @@ def main(argv: list[str] | None = None) -> int:
             "",
             provenance(cmd),
             "",
-            "Simulated scenarios, confirmed and coasting tracks against all visible vehicles (IoU >= 0.5), telemetry prior on:",
+            "Simulated scenarios: the confirmed tracks (corrected this frame, what `--tracks-out` writes) against every visible vehicle, "
+            "telemetry prior on. CLEAR-MOT at the standard IoU >= 0.5, and at IoU >= 0.3 (the detection criterion) beside it: "
+            "boxes grown from a blob's corners often cover a 20x12 px car with IoU 0.3-0.5, which the standard threshold counts as "
+            "a miss plus a false positive. ms/frame is the pipeline thread's CPU time (motion, detection, tracking).",
             "",
             *sim_lines,
         ]

@@ -82,7 +82,7 @@ def run_sim_demo(uri: str, max_frames: int | None = None, out=sys.stdout) -> int
         targets = t.xywh_px[t.in_view & t.moving & (t.visibility >= 0.5)]
         n_targets += len(targets)
         n_det += len(res.detections)
-        track_ids.update(tr.id for tr in res.tracks if tr.state.value in ("confirmed", "coasting"))
+        track_ids.update(tr.id for tr in res.tracks if tr.state.value == "confirmed")
         if len(targets) and len(res.detections):
             n_hit += int(np.sum(iou_matrix(targets, res.detections.xywh_px).max(axis=1) >= 0.3))
         progress.update(k + 1)
@@ -117,7 +117,7 @@ def run_offline(
     from tracking.pipeline import Pipeline
     from tracking.tracker import TrackState
 
-    publish = (TrackState.CONFIRMED, TrackState.COASTING)
+    publish = (TrackState.CONFIRMED,)  # corrected this frame; coasting boxes are predictions
     pipeline = Pipeline()
     writer = MotTrackWriter(tracks_out) if tracks_out is not None else None
     t0 = time.monotonic()

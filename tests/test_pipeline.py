@@ -19,7 +19,7 @@ from tracking.prior import homography_prior
 from tracking.tracker import TrackState
 from tracking.types import Frame
 
-PUBLISHED = (TrackState.CONFIRMED, TrackState.COASTING)
+PUBLISHED = (TrackState.CONFIRMED,)
 
 
 def _run(name: str, n: int, seed: int = 0):

@@ -36,7 +36,7 @@ class AssociationConfig:
     # Centre distance, in track sizes, within which a track no rule matched takes the nearest
     # new detection (0 = Algorithm 1): higher keeps IDs through prediction drift, but risks
     # handing a track to a neighbouring car.
-    near_gate: float = 1.0
+    near_gate: float = 2.0
 
     def __post_init__(self) -> None:
         _require(self, "overlap_th", _finite(self.overlap_th) and 0 < self.overlap_th < 1, "in (0, 1)")
