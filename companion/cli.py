@@ -48,7 +48,10 @@ def _build_parser() -> argparse.ArgumentParser:
 
     p = _Parser(
         prog="companion",
-        description="UAV companion: detects and tracks moving ground targets from a moving camera.",
+        description="UAV companion: detects and tracks moving ground targets from a moving camera. "
+        "With no --source it flies the built-in simulated scenario and prints a summary; with a "
+        "--source it tracks offline, as fast as it can.",
+        epilog="Exit codes: 0 success, 1 runtime failure, 2 bad option or input, 130 interrupted.",
     )
     p.add_argument(
         "--source",
@@ -56,7 +59,7 @@ def _build_parser() -> argparse.ArgumentParser:
         help="where frames come from: file:VIDEO, images:DIR or images:DIR/%%06d.jpg[?fps=N], sim:SCENARIO[?seed=N] "
         "(default: the built-in simulated flight, sim:pan-convoy)",
     )
-    p.add_argument("--max-frames", type=_positive_int, default=None, help="stop after this many frames")
+    p.add_argument("--max-frames", type=_positive_int, default=None, metavar="N", help="stop after N frames")
     p.add_argument("--resize", default=None, metavar="WxH", help="resize every frame to W x H pixels (e.g. 640x480) before tracking")
     p.add_argument(
         "--tracks-out", type=Path, default=None, metavar="FILE",
@@ -64,7 +67,7 @@ def _build_parser() -> argparse.ArgumentParser:
     )
     sub = p.add_subparsers(dest="command", metavar="COMMAND")
 
-    sim = sub.add_parser("sim", help="simulated aerial world: export scenarios to files")
+    sim = sub.add_parser("sim", help="simulated aerial world: list and export scenarios, run a simulated vehicle")
     simsub = sim.add_subparsers(dest="sim_command", metavar="SIM_COMMAND", required=True)
     ex = simsub.add_parser(
         "export",
