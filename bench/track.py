@@ -28,12 +28,11 @@ from bench.report import BENCHMARKS_MD, provenance, write_section
 from tracking.evaluation import mot_metrics, score_auto_initialised, score_single_target
 from tracking.motion import HomographyPrior
 from tracking.pipeline import Pipeline
-from tracking.tracker import TrackState
+from tracking.tracker import published
 
 __all__ = ["run_sim", "run_source", "main"]
 
 PUBLISHED = {"egtest01": {"name": "paper MTD (Eglin1)", "recall": 1.0, "overlap_pct": 83.8}}
-_PUBLISH = (TrackState.CONFIRMED,)  # what --tracks-out writes: tracks corrected this frame
 
 
 @dataclass(frozen=True, slots=True)
@@ -44,7 +43,7 @@ class RunOutput:
 
 
 def _published(result, k: int) -> list[list[float]]:
-    return [[k, t.id, *t.xywh_px] for t in result.tracks if t.state in _PUBLISH]
+    return [[k, t.id, *t.xywh_px] for t in published(result.tracks)]
 
 
 def _progress(label: str, k: int, n: int) -> None:
@@ -195,7 +194,7 @@ def main(argv: list[str] | None = None) -> int:
             "",
             provenance(cmd),
             "",
-            "Simulated scenarios: the confirmed tracks (corrected this frame, what `--tracks-out` writes) against every visible vehicle, "
+            "Simulated scenarios: the published tracks (what `--tracks-out` writes: confirmed, or coasting for at most 25 frames) against every visible vehicle, "
             "telemetry prior on. CLEAR-MOT at the standard IoU >= 0.5, and at IoU >= 0.3 (the detection criterion) beside it: "
             "boxes grown from a blob's corners often cover a 20x12 px car with IoU 0.3-0.5, which the standard threshold counts as "
             "a miss plus a false positive. ms/frame is the pipeline thread's CPU time (motion, detection, tracking).",

@@ -58,6 +58,7 @@ def run_sim_demo(uri: str, max_frames: int | None = None, out=sys.stdout) -> int
     from tracking.motion import HomographyPrior
     from tracking.pipeline import Pipeline
     from tracking.prior import homography_prior
+    from tracking.tracker import published
     from tracking.types import Frame
 
     src = parse_sim_uri(uri)
@@ -82,7 +83,7 @@ def run_sim_demo(uri: str, max_frames: int | None = None, out=sys.stdout) -> int
         targets = t.xywh_px[t.in_view & t.moving & (t.visibility >= 0.5)]
         n_targets += len(targets)
         n_det += len(res.detections)
-        track_ids.update(tr.id for tr in res.tracks if tr.state.value == "confirmed")
+        track_ids.update(tr.id for tr in published(res.tracks))
         if len(targets) and len(res.detections):
             n_hit += int(np.sum(iou_matrix(targets, res.detections.xywh_px).max(axis=1) >= 0.3))
         progress.update(k + 1)
@@ -115,9 +116,7 @@ def run_offline(
     from logs.mot import MotTrackWriter
     from sitl.export import Progress
     from tracking.pipeline import Pipeline
-    from tracking.tracker import TrackState
-
-    publish = (TrackState.CONFIRMED,)  # corrected this frame; coasting boxes are predictions
+    from tracking.tracker import published
     pipeline = Pipeline()
     writer = MotTrackWriter(tracks_out) if tracks_out is not None else None
     t0 = time.monotonic()
@@ -132,7 +131,7 @@ def run_offline(
                 if max_frames is not None and n >= max_frames:
                     break
                 res = pipeline.step(frame)
-                shown = [(t.id, t.xywh_px, t.confidence) for t in res.tracks if t.state in publish]
+                shown = [(t.id, t.xywh_px, t.confidence) for t in published(res.tracks)]
                 ids.update(t[0] for t in shown)
                 if writer is not None:
                     writer.write_frame(frame.index + 1, shown)

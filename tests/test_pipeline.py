@@ -16,10 +16,9 @@ from tracking.geometry import iou_matrix
 from tracking.motion import HomographyPrior
 from tracking.pipeline import Pipeline
 from tracking.prior import homography_prior
-from tracking.tracker import TrackState
+from tracking.tracker import published
 from tracking.types import Frame
 
-PUBLISHED = (TrackState.CONFIRMED,)
 
 
 def _run(name: str, n: int, seed: int = 0):
@@ -40,7 +39,7 @@ def test_an_isolated_vehicle_keeps_its_box_and_its_id() -> None:
         t = f.truth
         i = int(np.flatnonzero(t.ids == 1)[0])
         assert t.in_view[i] and t.visibility[i] > 0.9  # the premise of the test
-        pub = [tr for tr in res.tracks if tr.state in PUBLISHED]
+        pub = published(res.tracks)
         if not pub:
             continue
         iou = iou_matrix(t.xywh_px[i], np.array([tr.xywh_px for tr in pub]))[0]

@@ -26,7 +26,7 @@ from tracking.kalman import BoxFilter
 from tracking.track_config import TrackerConfig
 from tracking.types import Detections
 
-__all__ = ["TrackState", "Track", "SearchFn", "next_state", "Tracker"]
+__all__ = ["TrackState", "Track", "SearchFn", "next_state", "Tracker", "PUBLISH_COAST_FRAMES", "published"]
 
 
 class TrackState(str, Enum):
@@ -163,3 +163,19 @@ class Tracker:
     def tracks(self) -> tuple[Track, ...]:
         """All live tracks as of the last update."""
         return tuple(e.view(self.config.window_frames) for e in self._entries)
+
+
+PUBLISH_COAST_FRAMES = 25
+"""How long a coasting track is still published (1 s at 25 fps, the default coast limit).
+Measured on egtest01: with 5 frames the target is "lost" at its first 6-frame detection gap
+(paper recall 0.004); with 25, recall 0.73 and mean IoU 0.60; the simulated MOTA costs 0-0.35
+(orbit most), as predictions count as false positives where they drift."""
+
+
+def published(tracks: tuple[Track, ...], max_coast_frames: int = PUBLISH_COAST_FRAMES) -> list[Track]:
+    """The tracks shown to the outside (``--tracks-out``, MAVLink): confirmed ones, and coasting
+    ones for at most ``max_coast_frames`` frames."""
+    return [
+        t for t in tracks
+        if t.state is TrackState.CONFIRMED or (t.state is TrackState.COASTING and t.misses <= max_coast_frames)
+    ]
