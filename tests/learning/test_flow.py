@@ -1,0 +1,92 @@
+import cv2
+import numpy as np
+import pytest
+
+from tracking.learning.cascade import TargetModel
+from tracking.learning.config import FlowConfig
+from tracking.learning.flow import median_flow
+from tracking.learning.search import locate, recapture, search_fn
+from tracking.tracker import Track, TrackState
+
+from .scenes import box, car, ground, paste
+
+
+def shift(img, dx, dy, scale=1.0, centre=(0.0, 0.0)):
+    m = cv2.getRotationMatrix2D(centre, 0.0, scale)
+    m[:, 2] += (dx, dy)
+    return cv2.warpAffine(img, m, (img.shape[1], img.shape[0]), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
+
+
+def track(tid, xywh):
+    return Track(tid, TrackState.COASTING, tuple(float(v) for v in xywh), (0.0, 0.0), 0.5, 5, 3, 1, 0.03)
+
+
+def test_median_flow_follows_a_translated_patch():
+    img = ground(np.random.default_rng(0), sigma_px=1.5)
+    b = np.array([100.0, 80.0, 40.0, 30.0])
+    for dx, dy in [(2.5, -1.5), (6.0, 4.0), (-8.0, 0.0)]:
+        moved = median_flow(img, shift(img, dx, dy), b)
+        assert moved is not None
+        np.testing.assert_allclose(moved, b + [dx, dy, 0, 0], atol=0.25)
+
+
+def test_median_flow_measures_scale():
+    img = ground(np.random.default_rng(1), sigma_px=1.5)
+    b = np.array([100.0, 80.0, 40.0, 30.0])
+    c = (120.0, 95.0)  # the box centre
+    moved = median_flow(img, shift(img, 0, 0, 1.1, c), b)
+    assert moved is not None
+    np.testing.assert_allclose(moved[2:], b[2:] * 1.1, rtol=0.03)
+    np.testing.assert_allclose(moved[:2] + moved[2:] / 2, c, atol=0.5)
+
+
+def test_median_flow_refuses_what_it_cannot_track():
+    flat = np.full((120, 160), 100, np.uint8)
+    assert median_flow(flat, flat, np.array([40.0, 40, 30, 20])) is None
+    rng = np.random.default_rng(2)
+    a, b = ground(rng, (120, 160)), ground(rng, (120, 160))  # unrelated frames: FB errors everywhere
+    assert median_flow(a, b, np.array([40.0, 40, 30, 20]), FlowConfig(fb_max_px=0.5)) is None
+    assert median_flow(a, a, np.array([40.0, 40, 1, 1])) is None
+
+
+@pytest.fixture
+def scene():
+    rng = np.random.default_rng(0)
+    bg, tgt = ground(rng), car(rng)
+    model = TargetModel.init(paste(bg, (tgt, (100, 100))), box(tgt, (100, 100)), np.random.default_rng(1))
+    return bg, tgt, model
+
+
+def test_search_fn_returns_the_cascade_box_and_none_without_a_model(scene):
+    bg, tgt, model = scene
+    prev, cur = paste(bg, (tgt, (100, 100))), paste(bg, (tgt, (108, 104)))
+    search = search_fn({7: model}, cur, prev)
+    found = search(track(7, box(tgt, (105, 102))))
+    assert found is not None and np.abs(np.asarray(found) - box(tgt, (108, 104))).max() < 3
+    np.testing.assert_array_equal(model.last_xywh_px, found)
+    assert search(track(8, box(tgt, (105, 102)))) is None
+
+
+def test_flow_takes_over_when_the_cascade_finds_nothing(scene):
+    bg, tgt, model = scene
+    prev = paste(bg, (tgt, (100, 100)))
+    cur = paste(shift(bg, 0, 0), (tgt, (104, 103)))
+    wrong_prediction = box(tgt, (200, 40))  # the Kalman filter went astray: the region misses the car
+    assert model.detect(cur, wrong_prediction).box_xywh_px is None
+    found, how = locate(model, cur, prev, wrong_prediction)
+    assert how == "flow" and np.abs(found - box(tgt, (104, 103))).max() < 1.0
+    # Without a previous frame there is no fallback: None, and the model waits at the prediction.
+    found, how = locate(model, cur, None, wrong_prediction)
+    assert found is None and how == "none"
+    np.testing.assert_array_equal(model.last_xywh_px, wrong_prediction)
+
+
+def test_recapture_scans_lost_models_on_one_shared_frame(scene):
+    bg, tgt, model = scene
+    frame = paste(bg, (tgt, (240, 60)))
+    hits = {}
+    for _ in range(40):  # at most this many chunks
+        hits = recapture({3: model}, frame)
+        if hits:
+            break
+    assert 3 in hits and np.abs(hits[3][0] - box(tgt, (240, 60))).max() < 4

@@ -1,0 +1,31 @@
+import dataclasses
+
+import pytest
+
+from tracking.learning.config import (ExpertConfig, FernConfig, FlowConfig, LearningConfig, NNConfig,
+                                      PatchConfig, ScannerConfig)
+
+
+def test_defaults_are_valid_and_frozen():
+    cfg = LearningConfig()
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        cfg.min_var_frac = 0.1  # type: ignore[misc]
+
+
+@pytest.mark.parametrize("cls, field, value, allowed", [
+    (PatchConfig, "nn_patch_px", 2, "[4, 64]"),
+    (PatchConfig, "n_nn_warps", 50, "n_warps=20"),
+    (ScannerConfig, "step_frac", 0.0, "(0, 1]"),
+    (ScannerConfig, "scale_step", 1.0, "(1, 2]"),
+    (FernConfig, "depth", 0, "[1, 16]"),
+    (NNConfig, "form", "cosine", "'ratio' or 'distance'"),
+    (NNConfig, "n_protected", 100, "max_positives=100"),
+    (ExpertConfig, "n_iou", 0.7, "p_iou=0.6"),
+    (FlowConfig, "win_px", 8, "odd"),
+    (LearningConfig, "min_var_frac", 1.5, "[0, 1]"),
+])
+def test_errors_name_field_value_and_range(cls, field, value, allowed):
+    with pytest.raises(ValueError) as e:
+        cls(**{field: value})
+    msg = str(e.value)
+    assert f"{cls.__name__}.{field}" in msg and repr(value) in msg and allowed in msg

@@ -1,0 +1,300 @@
+"""Frozen, validated configs for the P-N learning stage (paper §5).
+
+Same conventions as ``tracking/config.py`` and ``tracking/track_config.py``: one trade-off
+comment per parameter, errors that name the field, its value and the allowed range. Defaults
+follow TLD where the paper is silent, adapted to VIVID-sized targets (20-60 px at 640x480), and
+were checked with ``tests/learning/perf_search.py``.
+"""
+
+from __future__ import annotations
+
+import math
+import numbers
+from dataclasses import dataclass, field
+
+from tracking.config import _require
+
+__all__ = [
+    "PatchConfig",
+    "ScannerConfig",
+    "FernConfig",
+    "NNConfig",
+    "ExpertConfig",
+    "FlowConfig",
+    "LearningConfig",
+]
+
+
+def _finite(v: object) -> bool:
+    return isinstance(v, numbers.Real) and not isinstance(v, bool) and math.isfinite(v)
+
+
+def _int(v: object) -> bool:
+    return isinstance(v, numbers.Integral) and not isinstance(v, bool)
+
+
+@dataclass(frozen=True, slots=True)
+class PatchConfig:
+    """Normalised patches and the warped positives synthesised at a target's birth."""
+
+    # Side of the nearest-neighbour patch: larger keeps more detail of big targets, but costs
+    # O(side^2) per comparison and upsamples (blurs) small ones; TLD uses 15.
+    nn_patch_px: int = 15
+    # Divide NN patches by their standard deviation: makes stored patches comparable in scale
+    # (NCC itself is already contrast-invariant); False keeps raw zero-mean values.
+    nn_unit_variance: bool = True
+    # Gaussian blur (sigma) of the image the ferns compare pixels in: more smooths noise and
+    # sub-pixel shifts, less keeps the texture that tells small cars apart.
+    fern_blur_sigma_px: float = 1.0
+    # Warped copies of the birth patch for the ferns: more covers more rotation/scale, costs
+    # ~0.1 ms each once per birth.
+    n_warps: int = 20
+    # Warped copies whose box patch also seeds the NN positives (<= n_warps): more tolerates
+    # early pose change, but a sloppy birth box spreads its background into the model.
+    n_nn_warps: int = 4
+    # Largest in-plane rotation of a warp: larger tolerates turning cars, but blurs the model.
+    warp_max_angle_deg: float = 10.0
+    # Largest relative scale change of a warp: as the angle, for altitude change.
+    warp_max_scale: float = 0.05
+    # Largest shift of a warp, as a fraction of the box size: absorbs a loose birth box.
+    warp_max_shift: float = 0.05
+    # Grey-level noise added to warps (standard deviation): covers sensor noise and compression.
+    warp_noise_grey: float = 5.0
+
+    def __post_init__(self) -> None:
+        _require(self, "nn_patch_px", _int(self.nn_patch_px) and 4 <= self.nn_patch_px <= 64, "an int in [4, 64]")
+        _require(self, "fern_blur_sigma_px", _finite(self.fern_blur_sigma_px) and 0 <= self.fern_blur_sigma_px <= 5,
+                 "in [0, 5]")
+        _require(self, "n_warps", _int(self.n_warps) and 0 <= self.n_warps <= 200, "an int in [0, 200]")
+        _require(self, "n_nn_warps", _int(self.n_nn_warps) and 0 <= self.n_nn_warps <= self.n_warps,
+                 f"an int in [0, n_warps={self.n_warps}]")
+        _require(self, "warp_max_angle_deg", _finite(self.warp_max_angle_deg) and 0 <= self.warp_max_angle_deg <= 45,
+                 "in [0, 45]")
+        for n in ("warp_max_scale", "warp_max_shift"):
+            _require(self, n, _finite(getattr(self, n)) and 0 <= getattr(self, n) <= 0.5, "in [0, 0.5]")
+        _require(self, "warp_noise_grey", _finite(self.warp_noise_grey) and self.warp_noise_grey >= 0,
+                 "a finite number >= 0")
+
+
+@dataclass(frozen=True, slots=True)
+class ScannerConfig:
+    """Sliding-window grid (TLD-like) and the regions it is restricted to."""
+
+    # Window step as a fraction of the window size, per axis (TLD: 0.1): smaller localises
+    # better, but the window count grows with 1/step^2.
+    step_frac: float = 0.1
+    # Ratio between neighbouring scales (TLD: 1.2): smaller tracks size changes more finely,
+    # with more levels to cover the same range.
+    scale_step: float = 1.2
+    # Scale exponents k of the grid, window = birth box * scale_step^k: a wider range keeps
+    # re-capture possible after large altitude changes; each level is cheap until scanned.
+    k_min: int = -5
+    k_max: int = 5
+    # Smallest window side: lower keeps far, small targets, but tiny windows carry too few
+    # pixels to tell cars apart and cost the most (1 px steps).
+    min_window_px: int = 8
+    # Local search region side, in box sizes, centred on the Kalman prediction: larger bridges
+    # bigger prediction errors, costs ~side^2, and meets more look-alikes.
+    search_expand: float = 3.0
+    # Scale levels either side of the predicted size in a local search: more follows faster
+    # zoom, costs a full level each.
+    local_levels: int = 1
+    # Scale levels either side of the last size in a full-frame (lost-target) scan.
+    full_levels: int = 1
+    # Rebuild the grid for a learnt box whose aspect ratio differs from the grid's by more
+    # than this factor (a car turning in a top-down view): windows keep fitting the target;
+    # the ferns read window-relative points, so their leaves stay meaningful. Lower rebuilds
+    # more often (each rebuild ~50 us).
+    regrid_aspect: float = 1.3
+    # Windows a full-frame scan may cost in one frame; the rest follows in later frames
+    # (``scanner.chunk``): lower bounds the frame time, higher re-captures sooner.
+    max_full_windows: int = 6000
+
+    def __post_init__(self) -> None:
+        _require(self, "step_frac", _finite(self.step_frac) and 0 < self.step_frac <= 1, "in (0, 1]")
+        _require(self, "scale_step", _finite(self.scale_step) and 1 < self.scale_step <= 2, "in (1, 2]")
+        _require(self, "k_min", _int(self.k_min) and -20 <= self.k_min <= 0, "an int in [-20, 0]")
+        _require(self, "k_max", _int(self.k_max) and 0 <= self.k_max <= 20, "an int in [0, 20]")
+        _require(self, "min_window_px", _int(self.min_window_px) and self.min_window_px >= 2, "an int >= 2")
+        _require(self, "search_expand", _finite(self.search_expand) and 1 <= self.search_expand <= 20, "in [1, 20]")
+        for n in ("local_levels", "full_levels"):
+            _require(self, n, _int(getattr(self, n)) and 0 <= getattr(self, n) <= 10, "an int in [0, 10]")
+        _require(self, "regrid_aspect", _finite(self.regrid_aspect) and self.regrid_aspect > 1, "a finite number > 1")
+        _require(self, "max_full_windows", _int(self.max_full_windows) and self.max_full_windows >= 1, "an int >= 1")
+
+
+@dataclass(frozen=True, slots=True)
+class FernConfig:
+    """Random-fern ensemble (the cascade's second stage)."""
+
+    # Number of ferns: more averages out unlucky comparisons, costs linearly (TLD: 10).
+    n_ferns: int = 10
+    # Comparisons per fern (leaves = 2^depth): deeper is more discriminative but needs more
+    # samples to fill its leaves (TLD: 13; 10 learns faster from the few samples per frame).
+    depth: int = 10
+    # Smallest distance between the two points of a comparison, in window sizes: avoids
+    # comparisons that collapse onto one pixel in small windows.
+    min_pair_dist: float = 0.15
+    # Average posterior above which a window is positive (TLD: 0.5).
+    threshold: float = 0.5
+    # Far windows learnt as fern negatives at birth (random subset): more rejects the ground
+    # around the target sooner, costs ~0.4 us each once per birth.
+    n_birth_negatives: int = 1000
+    # Bootstrapping margin: a positive is learnt only if its posterior is below threshold +
+    # margin, a negative only if above threshold - margin; larger learns more (and counts grow).
+    update_margin: float = 0.1
+
+    def __post_init__(self) -> None:
+        _require(self, "n_ferns", _int(self.n_ferns) and 1 <= self.n_ferns <= 100, "an int in [1, 100]")
+        _require(self, "depth", _int(self.depth) and 1 <= self.depth <= 16, "an int in [1, 16]")
+        _require(self, "min_pair_dist", _finite(self.min_pair_dist) and 0 <= self.min_pair_dist < 0.9, "in [0, 0.9)")
+        _require(self, "threshold", _finite(self.threshold) and 0 < self.threshold < 1, "in (0, 1)")
+        _require(self, "update_margin", _finite(self.update_margin) and 0 <= self.update_margin < 0.5, "in [0, 0.5)")
+        _require(self, "n_birth_negatives", _int(self.n_birth_negatives) and self.n_birth_negatives >= 0,
+                 "an int >= 0")
+
+
+@dataclass(frozen=True, slots=True)
+class NNConfig:
+    """Nearest-neighbour stage (relative similarity) and the Parzen gate around the prediction."""
+
+    # Relative similarity above which a window is the target (TLD: 0.6-0.65): higher rejects
+    # look-alikes, but loses the target through appearance change sooner.
+    threshold: float = 0.65
+    # The bar near a Kalman prediction (inside the Parzen gate), where position is evidence
+    # too: lower keeps tracking through look-alike neighbours that make the similarity
+    # ambiguous, but accepts a look-alike standing where the target should be. Measured
+    # (perf_search scene, 10 similar cars; a look-alike at the prediction after one lesson):
+    # 0.65 -> found 71%, look-alike rejected 10/10; 0.6 -> 85%, 8/10; 0.5 -> 99%, 2/10.
+    # A full-frame scan always uses ``threshold``.
+    gated_threshold: float = 0.65
+    # Relative similarity: "ratio" = S+ / (S+ + S-) (TLD paper; an exact match of a target
+    # against background negatives scores only ~0.65), "distance" = (1 - S-) / ((1 - S+) +
+    # (1 - S-)) (TLD's code; spreads scores over [0, 1]). On egtest01 (search every frame
+    # from the last true box) "distance" at 0.65 found the car in 77% of frames, "ratio" in
+    # 13% at 0.6 and 72% at a fragile 0.52.
+    form: str = "distance"
+    # Learning margin: a positive is added if its similarity is below threshold + margin, a
+    # negative if above threshold - margin; larger fills the caps faster.
+    update_margin: float = 0.1
+    # A sample whose NCC with its nearest neighbour in its own set exceeds this is redundant
+    # and not added: lower keeps the sets diverse (slower to fill), 1 allows duplicates.
+    novelty_ncc: float = 0.95
+    # Caps of the positive and negative sets: larger remembers more looks (re-capture after
+    # long gaps), costs O(cap) per candidate.
+    max_positives: int = 100
+    max_negatives: int = 100
+    # Oldest positives never replaced (the birth patch): anchors the model against drift.
+    n_protected: int = 1
+    # Windows that reach the NN stage per search (best fern posterior first): bounds the cost.
+    max_candidates: int = 30
+    # Random far windows given as NN negatives at birth: more rejects the background sooner.
+    n_birth_negatives: int = 10
+    # Parzen window width: standard deviation of the centre distance from the prediction, in
+    # box sizes per axis; larger tolerates worse predictions, but admits neighbouring cars.
+    parzen_sigma: float = 1.0
+    # Smallest Parzen weight accepted (exp(-d^2/2) at d = 2 sigma ~ 0.135): lower widens the range.
+    parzen_min_weight: float = 0.135
+    # Windows overlapping the best by at least this IoU are averaged into the reported box:
+    # smooths the grid's 10% quantisation; 1 reports the best window alone.
+    merge_iou: float = 0.6
+
+    def __post_init__(self) -> None:
+        _require(self, "threshold", _finite(self.threshold) and 0 < self.threshold < 1, "in (0, 1)")
+        _require(self, "update_margin", _finite(self.update_margin) and 0 <= self.update_margin < 0.5, "in [0, 0.5)")
+        _require(self, "gated_threshold", _finite(self.gated_threshold) and 0 < self.gated_threshold <= self.threshold,
+                 f"in (0, threshold={self.threshold}]")
+        _require(self, "form", self.form in ("ratio", "distance"), "'ratio' or 'distance'")
+        _require(self, "novelty_ncc", _finite(self.novelty_ncc) and -1 < self.novelty_ncc <= 1, "in (-1, 1]")
+        for n in ("max_positives", "max_negatives", "max_candidates"):
+            _require(self, n, _int(getattr(self, n)) and getattr(self, n) >= 1, "an int >= 1")
+        _require(self, "n_protected", _int(self.n_protected) and 0 <= self.n_protected < self.max_positives,
+                 f"an int in [0, max_positives={self.max_positives})")
+        _require(self, "n_birth_negatives", _int(self.n_birth_negatives) and self.n_birth_negatives >= 0, "an int >= 0")
+        _require(self, "parzen_sigma", _finite(self.parzen_sigma) and self.parzen_sigma > 0, "a finite number > 0")
+        _require(self, "parzen_min_weight", _finite(self.parzen_min_weight) and 0 <= self.parzen_min_weight < 1,
+                 "in [0, 1)")
+        _require(self, "merge_iou", _finite(self.merge_iou) and 0 < self.merge_iou <= 1, "in (0, 1]")
+
+
+@dataclass(frozen=True, slots=True)
+class ExpertConfig:
+    """P- and N-experts (paper §5.2)."""
+
+    # IoU with the associated detection above which a window is a positive (TLD: 0.6): lower
+    # teaches more shifted looks, and more background.
+    p_iou: float = 0.6
+    # Positive windows learnt per frame (closest first): more learns faster, costs time.
+    max_positives: int = 10
+    # IoU with the target's box below which a fern-positive window is a negative (TLD: 0.2).
+    n_iou: float = 0.2
+    # NN negatives taken from the N-expert per frame (most fern-confident first).
+    max_nn_negatives: int = 5
+    # Other targets taught as negatives per frame, nearest first: more tells more cars apart,
+    # costs ~0.05 ms each (~0.1 ms beyond the search region).
+    max_others: int = 4
+    # Only other targets within this many box sizes (centre distance, either axis) are taught:
+    # these are the look-alikes a local search meets; far ones are kept out of a local search by
+    # its region and Parzen gate (and a re-capture should skip windows on live tracks). inf: all.
+    other_max_dist: float = 3.0
+    # Another target's box is a negative for this one only if it overlaps this one's box by
+    # less than this IoU: merged or crossing targets would otherwise teach each other away.
+    other_iou: float = 0.2
+
+    def __post_init__(self) -> None:
+        _require(self, "p_iou", _finite(self.p_iou) and 0 < self.p_iou < 1, "in (0, 1)")
+        _require(self, "n_iou", _finite(self.n_iou) and 0 <= self.n_iou < self.p_iou, f"in [0, p_iou={self.p_iou})")
+        _require(self, "other_max_dist", isinstance(self.other_max_dist, numbers.Real) and self.other_max_dist > 0,
+                 "a number > 0 (inf: all)")
+        _require(self, "other_iou", _finite(self.other_iou) and 0 <= self.other_iou < 1, "in [0, 1)")
+        for n in ("max_positives", "max_nn_negatives", "max_others"):
+            _require(self, n, _int(getattr(self, n)) and getattr(self, n) >= 0, "an int >= 0")
+
+
+@dataclass(frozen=True, slots=True)
+class FlowConfig:
+    """Median-flow fallback when nothing passes the cascade (paper §5.1, last sentence)."""
+
+    # Points per side of the grid in the previous box (TLD: 10): more steadies the medians.
+    grid_n: int = 10
+    # LK window side (odd): larger tolerates blur, but mixes target and background.
+    win_px: int = 9
+    # LK pyramid levels above the base: more follows faster motion, small cars vanish up top.
+    max_level: int = 2
+    # Forward-backward error bound: tighter rejects more points (and whole failures sooner).
+    fb_max_px: float = 2.0
+    # Fewest surviving points for a result: higher refuses more, drifts less.
+    min_points: int = 10
+    # Margin around the box in the crops LK runs on: must cover the motion between frames.
+    margin_px: int = 24
+    # Relative NN similarity the moved box must reach (0 disables): stops the flow following
+    # the background once the target is occluded; Sr = 0.5 means "as close to a negative".
+    min_similarity: float = 0.5
+
+    def __post_init__(self) -> None:
+        _require(self, "grid_n", _int(self.grid_n) and 2 <= self.grid_n <= 50, "an int in [2, 50]")
+        _require(self, "win_px", _int(self.win_px) and self.win_px >= 3 and self.win_px % 2 == 1, "an odd int >= 3")
+        _require(self, "max_level", _int(self.max_level) and 0 <= self.max_level <= 6, "an int in [0, 6]")
+        _require(self, "fb_max_px", _finite(self.fb_max_px) and self.fb_max_px > 0, "a finite number > 0")
+        _require(self, "min_points", _int(self.min_points) and 2 <= self.min_points <= self.grid_n ** 2,
+                 f"an int in [2, grid_n^2={self.grid_n ** 2}]")
+        _require(self, "margin_px", _int(self.margin_px) and self.margin_px >= 0, "an int >= 0")
+        _require(self, "min_similarity", _finite(self.min_similarity) and 0 <= self.min_similarity < 1, "in [0, 1)")
+
+
+@dataclass(frozen=True, slots=True)
+class LearningConfig:
+    """Everything one :class:`tracking.learning.cascade.TargetModel` needs."""
+
+    patch: PatchConfig = field(default_factory=PatchConfig)
+    scanner: ScannerConfig = field(default_factory=ScannerConfig)
+    ferns: FernConfig = field(default_factory=FernConfig)
+    nn: NNConfig = field(default_factory=NNConfig)
+    experts: ExpertConfig = field(default_factory=ExpertConfig)
+    flow: FlowConfig = field(default_factory=FlowConfig)
+    # Variance filter: windows below this fraction of the birth patch's grey-level variance
+    # are rejected (paper: one half); lower keeps bland looks of the target, passes more ground.
+    min_var_frac: float = 0.5
+
+    def __post_init__(self) -> None:
+        _require(self, "min_var_frac", _finite(self.min_var_frac) and 0 <= self.min_var_frac <= 1, "in [0, 1]")

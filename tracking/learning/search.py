@@ -1,0 +1,74 @@
+"""Adapters from per-target models to ``tracking.tracker``'s ``SearchFn`` seam, and re-capture.
+
+``search_fn(models, grey, prev_grey)`` builds the callable the tracker hands every confirmed
+track the association did not correct: the cascade near the Kalman prediction, else median
+flow from the model's last box (vetted by NN similarity), else None. It records the outcome
+as the model's ``last_xywh_px`` (the prediction when nothing was found), which is where next
+frame's median flow starts. It never learns: only association "Object" decisions do.
+"""
+
+from __future__ import annotations
+
+from typing import Mapping
+
+import numpy as np
+
+from tracking.learning.cascade import TargetModel
+from tracking.learning.flow import median_flow
+from tracking.learning.patches import PreparedFrame, prepare
+from tracking.tracker import SearchFn, Track
+
+__all__ = ["search_fn", "locate", "recapture"]
+
+
+def locate(model: TargetModel, grey: np.ndarray, prev_grey: np.ndarray | None,
+           predicted_xywh_px: np.ndarray) -> tuple[np.ndarray | None, str]:
+    """Where the target is in ``grey``: ``(box, "cascade" | "flow")`` or ``(None, "none")``.
+
+    Updates ``model.last_xywh_px`` (to the box found, else the prediction).
+    """
+    pred = np.asarray(predicted_xywh_px, float).reshape(4)
+    box, how = model.detect(grey, pred).box_xywh_px, "cascade"
+    if box is None and prev_grey is not None and model.last_xywh_px is not None:
+        fc = model.config.flow
+        moved = median_flow(prev_grey, grey, model.last_xywh_px, fc)
+        if moved is not None and (fc.min_similarity == 0 or model.similarity(grey, moved) >= fc.min_similarity):
+            box, how = moved, "flow"
+    if box is None:
+        how = "none"
+    model.last_xywh_px = pred if box is None else np.asarray(box, float)
+    return box, how
+
+
+def search_fn(models: Mapping[int, TargetModel], grey: np.ndarray, prev_grey: np.ndarray | None = None) -> SearchFn:
+    """A ``SearchFn`` for this frame: tracks without a model get None."""
+
+    def search(track: Track) -> np.ndarray | None:
+        model = models.get(track.id)
+        if model is None:
+            return None
+        return locate(model, grey, prev_grey, np.asarray(track.xywh_px, float))[0]
+
+    return search
+
+
+def recapture(models: Mapping[int, TargetModel], grey: np.ndarray | PreparedFrame,
+              blur_sigma_px: float | None = None) -> dict[int, tuple[np.ndarray, float]]:
+    """Full-frame scans for lost targets (one chunk each per call): ``{id: (box, confidence)}``.
+
+    The frame is prepared once and shared. The caller decides what a hit means (e.g. restore
+    the track under its old ID unless a live track already covers the box).
+    """
+    if not models:
+        return {}
+    if isinstance(grey, PreparedFrame):
+        pf = grey
+    else:
+        first = next(iter(models.values()))
+        pf = prepare(grey, blur_sigma_px if blur_sigma_px is not None else first.config.patch.fern_blur_sigma_px)
+    out = {}
+    for tid, model in models.items():
+        res = model.detect(pf, None)
+        if res.box_xywh_px is not None:
+            out[tid] = (res.box_xywh_px, res.confidence)
+    return out
