@@ -49,8 +49,9 @@ def _build_parser() -> argparse.ArgumentParser:
     p = _Parser(
         prog="companion",
         description="UAV companion: detects and tracks moving ground targets from a moving camera. "
-        "With no --source it flies the built-in simulated scenario and prints a summary; with a "
-        "--source it tracks offline, as fast as it can.",
+        "With no --source it starts the built-in simulated vehicle, flies sim:pan-convoy with it over "
+        "MAVLink on 127.0.0.1 as a camera with tracking, and prints a summary; with --mavlink it runs in "
+        "real time beside an autopilot; with only a --source it tracks offline, as fast as it can.",
         epilog="Exit codes: 0 success, 1 runtime failure, 2 bad option or input, 130 interrupted.",
     )
     p.add_argument(
@@ -60,6 +61,15 @@ def _build_parser() -> argparse.ArgumentParser:
         "(default: the built-in simulated flight, sim:pan-convoy)",
     )
     p.add_argument("--max-frames", type=_positive_int, default=None, metavar="N", help="stop after N frames")
+    p.add_argument(
+        "--mavlink", action="append", default=[], metavar="URL",
+        help="MAVLink endpoint as a pymavlink connection string (udpin:HOST:PORT, udpout:, tcp:, tcpin:, serial); "
+        "repeat for more. With endpoints the companion runs in real time as a MAVLink camera with tracking",
+    )
+    p.add_argument(
+        "--offline-demo", action="store_true",
+        help="with no --source: render the simulated flight frame by frame without MAVLink (the scripted pose)",
+    )
     p.add_argument("--resize", default=None, metavar="WxH", help="resize every frame to W x H pixels (e.g. 640x480) before tracking")
     p.add_argument(
         "--tracks-out", type=Path, default=None, metavar="FILE",
@@ -109,11 +119,24 @@ def _cmd_sim_list(_: argparse.Namespace) -> int:
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
+    """No source: the built-in vehicle and flight over MAVLink on 127.0.0.1 (``--offline-demo``:
+    the scripted flight without MAVLink); ``--mavlink``: the real-time companion; otherwise
+    offline tracking of the source."""
     from companion.run import run_offline, run_sim_demo
     from companion.sources import SourceError, parse_resize
 
     try:
         resize = parse_resize(args.resize)
+        if args.mavlink:
+            from companion.app import AppConfig, run_app
+
+            cfg = AppConfig(source=args.source or "sim:pan-convoy", mavlink=tuple(args.mavlink), resize=resize, max_frames=args.max_frames)
+            return run_app(cfg)
+        if args.source is None and not args.offline_demo and args.tracks_out is None and resize is None:
+            from companion.app import run_builtin_demo
+
+            n = args.max_frames
+            return run_builtin_demo("pan-convoy", n_frames=n)
         if args.source is None or (args.source.startswith("sim:") and args.tracks_out is None and resize is None):
             return run_sim_demo(args.source or "sim:pan-convoy", max_frames=args.max_frames)
         return run_offline(args.source, resize=resize, max_frames=args.max_frames, tracks_out=args.tracks_out)
