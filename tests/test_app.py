@@ -27,6 +27,7 @@ import pytest
 from companion.app import App, AppConfig, LatestFrame, SelectionPolicy, TargetSelector, run_app, run_builtin_demo
 from companion.mavlink import CameraLinkConfig, CommandOrigin, StopTrackingCommand, TargetState, TrackPointCommand, TrackRectangleCommand
 from companion.mavlink.dialect import mavlink2 as M
+from mavlink_gcs import Gcs
 from companion.sources import Source, SourceInfo
 from sitl.render import Simulator
 from sitl.scenarios import build
@@ -36,7 +37,6 @@ from tracking.geometry import ned_from_geodetic
 from tracking.tracker import Track, TrackState
 from tracking.types import Frame
 
-from pymavlink import mavutil  # after companion.mavlink, which puts pymavlink in v2 mode
 
 CAMERA = (1, M.MAV_COMP_ID_CAMERA)
 ORIGIN = CommandOrigin(255, 190, 0, 0.0)
@@ -104,58 +104,6 @@ def test_config_validation_names_the_field() -> None:
 
 
 # --------------------------------------------------------------------------- helpers
-
-
-class Gcs:
-    """A pymavlink ground station keeping every message it hears, with its arrival time."""
-
-    def __init__(self, url: str) -> None:
-        self.conn = mavutil.mavlink_connection(url, dialect="ardupilotmega", source_system=255, source_component=190)
-        self.msgs: list[tuple[float, object]] = []
-        self._lock = threading.Lock()
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._read, daemon=True)
-        self._thread.start()
-        self.conn.mav.send(M.MAVLink_heartbeat_message(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 0, 3))
-
-    def _read(self) -> None:
-        while not self._stop.is_set():
-            m = self.conn.recv_match(blocking=True, timeout=0.05)
-            if m is not None and m.get_type() != "BAD_DATA":
-                with self._lock:
-                    self.msgs.append((time.monotonic(), m))
-
-    def close(self) -> None:
-        self._stop.set()
-        self._thread.join(1.0)
-        self.conn.close()
-
-    def mark(self) -> int:
-        with self._lock:
-            return len(self.msgs)
-
-    def since(self, mark: int, mtype: str, src: tuple[int, int] = CAMERA) -> list[tuple[float, object]]:
-        with self._lock:
-            out = self.msgs[mark:]
-        return [(t, m) for t, m in out if m.get_type() == mtype and (m.get_srcSystem(), m.get_srcComponent()) == src]
-
-    def wait(self, pred: Callable[[object], bool], timeout_s: float, mark: int = 0):
-        end, i = time.monotonic() + timeout_s, mark
-        while time.monotonic() < end:
-            with self._lock:
-                new = self.msgs[i:]
-            i += len(new)
-            for _, m in new:
-                if pred(m):
-                    return m
-            time.sleep(0.01)
-        return None
-
-    def command(self, target: tuple[int, int], command: int, *params: float, timeout_s: float = 2.0):
-        p = list(params) + [0.0] * (7 - len(params))
-        mark = self.mark()
-        self.conn.mav.send(M.MAVLink_command_long_message(target[0], target[1], command, 0, *p))
-        return self.wait(lambda m: m.get_type() == "COMMAND_ACK" and m.command == command and (m.get_srcSystem(), m.get_srcComponent()) == target, timeout_s, mark)
 
 
 def _wait_until(pred: Callable[[], bool], timeout_s: float) -> bool:
@@ -269,8 +217,8 @@ def test_track_rectangle_follows_the_designated_vehicle(flight: Flight) -> None:
     assert active is not None and active.tracking_mode == M.CAMERA_TRACKING_MODE_RECTANGLE
     mark = g.mark()
     time.sleep(2.5)
-    images = g.since(mark, "CAMERA_TRACKING_IMAGE_STATUS")
-    geos = g.since(mark, "CAMERA_TRACKING_GEO_STATUS")
+    images = g.since(mark, "CAMERA_TRACKING_IMAGE_STATUS", CAMERA)
+    geos = g.since(mark, "CAMERA_TRACKING_GEO_STATUS", CAMERA)
     assert len(images) >= 18 and len(geos) >= 18, (len(images), len(geos))  # 10 Hz each
     states = [m.tracking_status for _, m in images]
     # Mostly ACTIVE; frames without a measurement report COASTING (as ERROR, QGC's way), and a
@@ -354,7 +302,7 @@ def test_telemetry_loss_and_return(flight: Flight) -> None:
     lost = s1.prior.get("stale", 0) + s1.prior.get("no_telemetry", 0) - s0.prior.get("stale", 0) - s0.prior.get("no_telemetry", 0)
     assert lost >= 10 and s1.prior.get("ok", 0) - s0.prior.get("ok", 0) <= 12  # at most the last ~0.5 s before the timeout
     assert "stale" in s1.last_prior or "no_telemetry" in s1.last_prior, s1.last_prior
-    assert len(direct.since(mark, "HEARTBEAT")) >= 1  # the heartbeat never stopped
+    assert len(direct.since(mark, "HEARTBEAT", CAMERA)) >= 1  # the heartbeat never stopped
     # The autopilot comes back (a reboot: its flight and clock start over) on the same ports.
     f.vehicle = SimVehicle(f.scenario, [f"tcpin:127.0.0.1:{f.ports[0]}", f"udpin:127.0.0.1:{f.ports[1]}"], VehicleConfig()).start()
     assert _wait_until(lambda: app.stats().prior.get("ok", 0) >= s1.prior.get("ok", 0) + 10, 8.0), app.stats()
@@ -398,7 +346,7 @@ def test_a_vision_exception_is_counted_and_the_heartbeat_continues() -> None:
         s = app.stats()
         assert codes == [0] and s.vision_errors == 3 and "ValueError" in s.last_error
         assert s.frames_processed == 37  # every good frame of an offline source, no drops
-        assert len(g.since(0, "HEARTBEAT")) >= 1
+        assert len(g.since(0, "HEARTBEAT", CAMERA)) >= 1
         assert "3 vision errors" in out.getvalue()
     finally:
         g.close()

@@ -12,7 +12,6 @@ import queue
 import socket
 import threading
 import time
-from typing import Callable
 
 import pytest
 
@@ -32,73 +31,14 @@ from companion.mavlink import (
 )
 from companion.mavlink import camera as cam
 from companion.mavlink.dialect import mavlink2 as M, new_mavlink, signing_timestamp
+from mavlink_gcs import Gcs
 
-from pymavlink import mavutil  # after companion.mavlink, which puts pymavlink in v2 mode
 
 ORIGIN = cam.CommandOrigin(255, 190, 0, 0.0)
 CFG = CameraLinkConfig()
 
 
 # --------------------------------------------------------------------------- a pymavlink GCS
-
-
-class Gcs:
-    """A ground station on a pymavlink connection, with a reader thread keeping every message."""
-
-    def __init__(self, url: str, sysid: int = 255, compid: int = 190, key: bytes | None = None) -> None:
-        self.conn = mavutil.mavlink_connection(url, dialect="ardupilotmega", source_system=sysid, source_component=compid)
-        assert self.conn.WIRE_PROTOCOL_VERSION == "2.0"
-        if key is not None:
-            self.conn.setup_signing(key, sign_outgoing=True, allow_unsigned_callback=lambda _mav, _id: True, link_id=7)
-        self.msgs: list[tuple[float, object]] = []
-        self._lock = threading.Lock()
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._read, daemon=True)
-        self._thread.start()
-
-    def _read(self) -> None:
-        while not self._stop.is_set():
-            m = self.conn.recv_match(blocking=True, timeout=0.05)
-            if m is not None and m.get_type() != "BAD_DATA":
-                with self._lock:
-                    self.msgs.append((time.monotonic(), m))
-
-    def close(self) -> None:
-        self._stop.set()
-        self._thread.join(1.0)
-        self.conn.close()
-
-    def send(self, msg) -> None:
-        self.conn.mav.send(msg)
-
-    def mark(self) -> int:
-        with self._lock:
-            return len(self.msgs)
-
-    def since(self, mark: int, mtype: str | None = None, src: tuple[int, int] | None = None) -> list:
-        with self._lock:
-            out = [(t, m) for t, m in self.msgs[mark:]]
-        return [(t, m) for t, m in out if (mtype is None or m.get_type() == mtype) and (src is None or (m.get_srcSystem(), m.get_srcComponent()) == src)]
-
-    def wait(self, pred: Callable[[object], bool], timeout_s: float = 2.0, mark: int = 0):
-        end = time.monotonic() + timeout_s
-        i = mark
-        while time.monotonic() < end:
-            with self._lock:
-                new = self.msgs[i:]
-                i += len(new)
-            for _, m in new:
-                if pred(m):
-                    return m
-            time.sleep(0.01)
-        return None
-
-    def command(self, target: tuple[int, int], command: int, *params: float, timeout_s: float = 2.0):
-        """Send COMMAND_LONG and return its COMMAND_ACK (None when none came)."""
-        p = list(params) + [0.0] * (7 - len(params))
-        mark = self.mark()
-        self.send(M.MAVLink_command_long_message(target[0], target[1], command, 0, *p))
-        return self.wait(lambda m: m.get_type() == "COMMAND_ACK" and m.command == command and target[1] in (0, m.get_srcComponent()), timeout_s, mark)
 
 
 def _udp_url(addr) -> str:
@@ -109,7 +49,7 @@ def _udp_url(addr) -> str:
 def camera_udp():
     """A camera on one udpin port (no autopilot) and a GCS talking to it directly."""
     c = MavlinkCamera(CameraLinkConfig(image_status_hz=0.0), ["udpin:127.0.0.1:0"]).start()
-    g = Gcs(_udp_url(c.local_addresses()[0]))
+    g = Gcs(_udp_url(c.local_addresses()[0]), heartbeat=False)
     g.send(M.MAVLink_heartbeat_message(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 0, 3))
     yield c, g
     g.close()
@@ -381,8 +321,8 @@ def test_camera_answers_timesync_requests(camera_udp) -> None:
 
 def test_gimbal_attitude_from_our_system_reaches_the_app() -> None:
     c = MavlinkCamera(CameraLinkConfig(image_status_hz=0.0), ["udpin:127.0.0.1:0"]).start()
-    gimbal = Gcs(_udp_url(c.local_addresses()[0]), sysid=1, compid=M.MAV_COMP_ID_GIMBAL)
-    stranger = Gcs(_udp_url(c.local_addresses()[0]), sysid=9, compid=M.MAV_COMP_ID_GIMBAL)
+    gimbal = Gcs(_udp_url(c.local_addresses()[0]), sysid=1, compid=M.MAV_COMP_ID_GIMBAL, heartbeat=False)
+    stranger = Gcs(_udp_url(c.local_addresses()[0]), sysid=9, compid=M.MAV_COMP_ID_GIMBAL, heartbeat=False)
     try:
         q = (0.7071, 0.0, -0.7071, 0.0)
         stranger.send(M.MAVLink_gimbal_device_attitude_status_message(0, 0, 500, 0, q, 0.0, 0.1, 0.0, 0))
@@ -463,8 +403,8 @@ def test_garbage_on_tcp_never_stops_the_camera() -> None:
 
 def test_replies_go_to_the_link_the_command_came_from_status_to_all() -> None:
     c = MavlinkCamera(CameraLinkConfig(image_status_hz=10.0), ["udpin:127.0.0.1:0", "udpin:127.0.0.1:0"]).start()
-    a = Gcs(_udp_url(c.local_addresses()[0]), sysid=250)
-    b = Gcs(_udp_url(c.local_addresses()[1]), sysid=251)
+    a = Gcs(_udp_url(c.local_addresses()[0]), sysid=250, heartbeat=False)
+    b = Gcs(_udp_url(c.local_addresses()[1]), sysid=251, heartbeat=False)
     try:
         for g in (a, b):
             g.send(M.MAVLink_heartbeat_message(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 0, 3))
@@ -484,8 +424,8 @@ def test_signing_rejects_unsigned_commands_and_signs_ours() -> None:
     received: "queue.Queue" = queue.Queue()
     c = MavlinkCamera(CameraLinkConfig(signing=key, image_status_hz=0.0), ["udpin:127.0.0.1:0"], on_command=received.put).start()
     url = _udp_url(c.local_addresses()[0])
-    plain = Gcs(url, sysid=252)
-    signed = Gcs(url, sysid=253, key=key.key)
+    plain = Gcs(url, sysid=252, heartbeat=False)
+    signed = Gcs(url, sysid=253, key=key.key, heartbeat=False)
     try:
         for g in (plain, signed):
             g.send(M.MAVLink_heartbeat_message(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 0, 3))

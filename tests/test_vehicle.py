@@ -36,73 +36,15 @@ from companion.mavlink import (
 )
 from companion.mavlink import camera as cam
 from companion.mavlink.dialect import mavlink2 as M
+from mavlink_gcs import Gcs
 from sitl.flight import uav_state
 from sitl.scenarios import build
 from sitl.vehicle import SimVehicle, VehicleConfig, is_for, main, route, run_vehicle
 
-from pymavlink import mavutil  # after companion.mavlink, which puts pymavlink in v2 mode
 
 CAMERA = (1, M.MAV_COMP_ID_CAMERA)
 VEHICLE = (1, 1)
 BOOT0_MS = 987_654_321
-
-
-class Gcs:
-    """A pymavlink ground station with a reader thread that keeps every message it hears."""
-
-    def __init__(self, url: str, sysid: int = 255, compid: int = 190, key: bytes | None = None) -> None:
-        self.conn = mavutil.mavlink_connection(url, dialect="ardupilotmega", source_system=sysid, source_component=compid)
-        assert self.conn.WIRE_PROTOCOL_VERSION == "2.0"
-        if key is not None:
-            self.conn.setup_signing(key, sign_outgoing=True, allow_unsigned_callback=lambda _mav, _id: True, link_id=9)
-        self.msgs: list[tuple[float, object]] = []
-        self._lock = threading.Lock()
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._read, daemon=True)
-        self._thread.start()
-        self.heartbeat()
-
-    def _read(self) -> None:
-        while not self._stop.is_set():
-            m = self.conn.recv_match(blocking=True, timeout=0.05)
-            if m is not None and m.get_type() != "BAD_DATA":
-                with self._lock:
-                    self.msgs.append((time.monotonic(), m))
-
-    def heartbeat(self) -> None:
-        self.conn.mav.send(M.MAVLink_heartbeat_message(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 0, 3))
-
-    def close(self) -> None:
-        self._stop.set()
-        self._thread.join(1.0)
-        self.conn.close()
-
-    def mark(self) -> int:
-        with self._lock:
-            return len(self.msgs)
-
-    def since(self, mark: int, mtype: str, src: tuple[int, int] | None = None) -> list:
-        with self._lock:
-            out = self.msgs[mark:]
-        return [m for _, m in out if m.get_type() == mtype and (src is None or (m.get_srcSystem(), m.get_srcComponent()) == src)]
-
-    def wait(self, pred, timeout_s: float = 2.0, mark: int = 0):
-        end, i = time.monotonic() + timeout_s, mark
-        while time.monotonic() < end:
-            with self._lock:
-                new = self.msgs[i:]
-            i += len(new)
-            for _, m in new:
-                if pred(m):
-                    return m
-            time.sleep(0.01)
-        return None
-
-    def command(self, target: tuple[int, int], command: int, *params: float, timeout_s: float = 2.0):
-        p = list(params) + [0.0] * (7 - len(params))
-        mark = self.mark()
-        self.conn.mav.send(M.MAVLink_command_long_message(target[0], target[1], command, 0, *p))
-        return self.wait(lambda m: m.get_type() == "COMMAND_ACK" and m.command == command and (m.get_srcSystem(), m.get_srcComponent()) == target, timeout_s, mark)
 
 
 def _scenario():
@@ -195,7 +137,7 @@ def test_track_rectangle_then_status_at_the_requested_interval(system: System) -
     time.sleep(0.15)
     mark = g.mark()
     time.sleep(1.0)
-    got = g.since(mark, "CAMERA_TRACKING_IMAGE_STATUS", CAMERA)
+    got = g.messages(mark, "CAMERA_TRACKING_IMAGE_STATUS", CAMERA)
     assert 8 <= len(got) <= 12, len(got)  # 10 Hz
     last = got[-1]
     assert (last.tracking_status, last.tracking_mode) == (M.CAMERA_TRACKING_STATUS_FLAGS_ACTIVE, M.CAMERA_TRACKING_MODE_RECTANGLE)
@@ -252,7 +194,7 @@ def test_camera_telemetry_matches_the_flight(system: System) -> None:
     g = system.gcs
     mark = g.mark()
     time.sleep(0.6)
-    n = len(g.since(mark, "ATTITUDE", VEHICLE))
+    n = len(g.messages(mark, "ATTITUDE", VEHICLE))
     assert 11 <= n <= 18, n
 
 
@@ -278,7 +220,7 @@ def test_vehicle_answers_its_commands_and_timesync(system: System) -> None:
     time.sleep(0.3)
     mark = g.mark()
     time.sleep(1.0)
-    assert 3 <= len(g.since(mark, "GLOBAL_POSITION_INT", VEHICLE)) <= 5
+    assert 3 <= len(g.messages(mark, "GLOBAL_POSITION_INT", VEHICLE)) <= 5
     assert g.command(VEHICLE, M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, 0).result == M.MAV_RESULT_ACCEPTED
     assert g.command(VEHICLE, M.MAV_CMD_NAV_TAKEOFF).result == M.MAV_RESULT_UNSUPPORTED
     assert g.command(VEHICLE, M.MAV_CMD_SET_MESSAGE_INTERVAL, 9999, 1000).result == M.MAV_RESULT_DENIED
