@@ -24,7 +24,7 @@ from typing import Callable, Mapping, Sequence
 
 import numpy as np
 
-from companion.mavlink.dialect import EndpointError, Link, LinkStats, MAVLinkMessage, mavlink2 as M
+from companion.mavlink.dialect import EndpointError, Link, LinkStats, MAVLinkMessage, mavlink2 as M, start_links, stop_links
 from sitl.flight import FlightScript, body_rates, uav_state
 from tracking.geometry import geodetic_from_ned
 
@@ -184,15 +184,7 @@ class SimVehicle:
     def start(self) -> "SimVehicle":
         if self._thread is not None:
             return self
-        started: list[Link] = []
-        try:
-            for link in self._links:
-                link.start()
-                started.append(link)
-        except Exception:
-            for link in started:
-                link.stop()
-            raise
+        start_links(self._links)
         self._t0_s = self._clock()
         self._stop.clear()
         self._thread = threading.Thread(target=self._run, name="sim-vehicle", daemon=True)
@@ -204,8 +196,7 @@ class SimVehicle:
         if self._thread is not None:
             self._thread.join(2.0)
             self._thread = None
-        for link in self._links:
-            link.stop()
+        stop_links(self._links)
 
     def __enter__(self) -> "SimVehicle":
         return self.start()

@@ -36,7 +36,7 @@ from enum import Enum
 from pathlib import Path
 from typing import Callable, Sequence, Union
 
-from companion.mavlink.dialect import Link, LinkStats, MAVLinkMessage, MavlinkLinkError, mavlink2
+from companion.mavlink.dialect import Link, LinkStats, MAVLinkMessage, MavlinkLinkError, mavlink2, start_links, stop_links
 
 __all__ = [
     "SigningConfig",
@@ -764,15 +764,7 @@ class MavlinkCamera:
         """Open every endpoint (raises EndpointError, closing what was opened) and start."""
         if self._thread is not None:
             return self
-        started: list[Link] = []
-        try:
-            for link in self._links:
-                link.start()
-                started.append(link)
-        except Exception:
-            for link in started:
-                link.stop()
-            raise
+        start_links(self._links)
         self._stop.clear()
         self._thread = threading.Thread(target=self._run, name="mavlink-camera", daemon=True)
         self._thread.start()
@@ -783,8 +775,7 @@ class MavlinkCamera:
         if self._thread is not None:
             self._thread.join(2.0)
             self._thread = None
-        for link in self._links:
-            link.stop()
+        stop_links(self._links)
 
     def __enter__(self) -> "MavlinkCamera":
         return self.start()

@@ -46,6 +46,8 @@ __all__ = [
     "LinkStats",
     "Link",
     "new_mavlink",
+    "start_links",
+    "stop_links",
     "signing_timestamp",
     "SIGNING_EPOCH_UNIX_S",
 ]
@@ -738,3 +740,21 @@ class Link:
                     break
                 log.debug("link %s: %s", self.endpoint.url, e)
                 self._stop.wait(0.05)
+
+
+def start_links(links: "list[Link] | tuple[Link, ...]") -> None:
+    """Open and start every link, or none: on a failure the ones already started are stopped
+    and the error (e.g. EndpointError) propagates."""
+    started: list[Link] = []
+    try:
+        for link in links:
+            link.start()
+            started.append(link)
+    except Exception:
+        stop_links(started)
+        raise
+
+
+def stop_links(links: "list[Link] | tuple[Link, ...]") -> None:
+    for link in links:
+        link.stop()
