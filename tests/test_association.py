@@ -88,8 +88,8 @@ def test_weak_overlap_is_na_and_optionally_blocks_birth() -> None:
 def test_near_gate_lets_a_drifted_track_take_the_closest_new_detection() -> None:
     trk = [(0, 0, 20, 20)]
     dets_ = [(10, 0, 20, 20), (60, 0, 20, 20)]  # centres 10 px (0.5 sizes) and 60 px (3 sizes) away
-    a = run(dets_, trk)  # default near_gate = 1 track size
-    assert a.track_action.tolist() == [TrackAction.CORRECT] and a.track_det.tolist() == [0]
+    a = run(dets_, trk)  # default near_gate = 2 track sizes
+    assert a.track_action.tolist() == [TrackAction.NEAR] and a.track_det.tolist() == [0]
     assert a.new_dets.tolist() == [1]  # the far one is still a newcomer
     far = run([(60, 0, 20, 20)], trk)
     assert far.track_action.tolist() == [TrackAction.COAST] and far.new_dets.tolist() == [0]

@@ -24,7 +24,8 @@ detection, in this order (each step sees only what the earlier ones left free):
    still new whose centre lies within ``near_gate`` track sizes of its prediction. Small boxes
    fall below TH overlap after a few pixels of prediction error; without this step the drifted
    track coasts while the same car is born again beside it, which is what ruins the MTD
-   baseline's identities. ``near_gate = 0`` is Algorithm 1.
+   baseline's identities. It counts as a hit for confirmation, but it is not an Object: the
+   P-expert does not learn from it. ``near_gate = 0`` is Algorithm 1.
 6. Weak: NA for the track; for the detection, NA too unless ``weak_blocks_birth``.
 7. What is left is NA: a new candidate.
 """
@@ -60,6 +61,7 @@ class TrackAction(IntEnum):
     RESIZE = 2  # lone Split/Merge: correct from ``track_det``, but it is not an Object hit
     SPLIT = 3  # fragments: ``track_det`` is the best one (its centroid, not its size)
     MERGE = 4  # inside ``track_det`` with no right to it: predict (and search)
+    NEAR = 5  # no overlap, but ``track_det`` is the closest new detection within the near gate
 
 
 class DetStatus(IntEnum):
@@ -151,7 +153,7 @@ def associate(det_xywh_px: np.ndarray, trk_xywh_px: np.ndarray, config: Associat
         size = np.maximum(t[:, 2], t[:, 3])[:, None]
         dist = np.linalg.norm(ct[:, None, :] - cd[None, :, :], axis=2) / np.maximum(size, 1e-9)
         near = (dist <= config.near_gate) & (size > 0) & free_t[:, None] & new_d[None, :]
-        assign(_greedy(-dist, near), TrackAction.CORRECT)
+        assign(_greedy(-dist, near), TrackAction.NEAR)
 
     if config.weak_blocks_birth:
         status[(flags == Flag.WEAK).any(axis=0) & (status == DetStatus.NEW)] = DetStatus.SUPPRESSED

@@ -1,9 +1,11 @@
 """The per-frame orchestrator: the only stateful part of ``tracking``.
 
 ``Pipeline.step(frame, prior)`` runs the stages in data-flow order (motion compensation →
-outlier clustering → persistency) and returns a :class:`StepResult`. The tracker stages
-(association, Kalman, P-N learning) join here in later issues. Timings are measured with an
-injected clock so replays and tests stay deterministic.
+outlier clustering → persistency → association and Kalman, with the P-N cascade searching for
+tracks the association left without a detection → P-N learning → re-capture of lost
+targets) and returns a :class:`StepResult`. ``PipelineConfig(learning=None)`` is the paper's
+MTD baseline (no appearance models). Timings are measured with an injected clock, which
+never changes results, so replays and tests stay deterministic.
 """
 
 from __future__ import annotations
@@ -16,6 +18,9 @@ from typing import Callable, Iterator
 import numpy as np
 
 from tracking.config import DetectConfig, MotionConfig
+from tracking.learning.cascade import LearnReport
+from tracking.learning.config import LearningConfig
+from tracking.learning.pool import ModelPool
 from tracking.detect import CandidateSet, detect_moving, update_persistence
 from tracking.motion import HomographyPrior, estimate_motion, to_grey
 from tracking.track_config import TrackerConfig
@@ -30,6 +35,8 @@ class PipelineConfig:
     motion: MotionConfig = field(default_factory=MotionConfig)
     detect: DetectConfig = field(default_factory=DetectConfig)
     tracker: TrackerConfig = field(default_factory=TrackerConfig)
+    # P-N learning, cascade search and re-capture (paper §5); None: the MTD baseline of §4.
+    learning: LearningConfig | None = field(default_factory=LearningConfig)
     # Without a telemetry prior, seed LK with the last frame pair's homography (constant image
     # motion): pans are smooth, so the seed is close and LK needs fewer pyramid levels. Used only
     # when the frame interval is within 25% of the last one; a wrong seed falls back unseeded.
@@ -41,7 +48,9 @@ class StepResult:
     """What one frame produced.
 
     ``blobs`` are this frame's raw clusters; ``detections`` those that passed persistency.
-    ``motion`` is None on the first frame (nothing to compare with).
+    ``motion`` is None on the first frame (nothing to compare with). ``lessons`` are this
+    frame's P-N updates by track ID; ``recaptured`` the IDs of lost targets restored this
+    frame (a detection claimed by, or a full-frame scan finding, a lost target).
     """
 
     frame_index: int
@@ -51,6 +60,8 @@ class StepResult:
     detections: Detections
     tracks: tuple[Track, ...]
     timings_ms: dict[str, float]
+    lessons: dict[int, LearnReport] = field(default_factory=dict)
+    recaptured: tuple[int, ...] = ()
 
 
 def _empty() -> Detections:
@@ -74,6 +85,7 @@ class Pipeline:
         self._last_h: np.ndarray | None = None
         self._last_dt_ns: int | None = None
         self._candidates = CandidateSet()
+        self._pool = ModelPool(self.config.learning) if self.config.learning is not None else None
 
     def _motion_seed(self, t_ns: int) -> HomographyPrior | None:
         """The last homography as a (non-confident) seed, when the frame rate held steady."""
@@ -104,11 +116,26 @@ class Pipeline:
         self._candidates, detections = update_persistence(self._candidates, blobs, h, self.config.detect)
         t2 = self._clock()
         dt_s = 0.0 if self._prev_t_ns is None else max(frame.t_ns - self._prev_t_ns, 0) * 1e-9
-        tracks = tuple(self._tracker.update(detections, h, dt_s, size))
-        t3 = self._clock()
+        if self._pool is not None and self._prev_grey is not None and self._prev_grey.shape != grey.shape:
+            self._pool = ModelPool(self.config.learning)  # models are bound to the image size
+        pool, lessons, recaptured = self._pool, {}, ()
+        if pool is None:
+            tracks = self._tracker.update(detections, h, dt_s, size)
+            t3 = t4 = self._clock()
+        else:
+            pool.begin_frame(h, dt_s)
+            tracks = self._tracker.update(detections, h, dt_s, size, search=pool.search(grey, self._prev_grey),
+                                          claim=pool.claim(grey))
+            t3 = self._clock()
+            lessons = pool.update(grey, tracks, self._tracker.removed, frame.t_ns, self._tracker.duplicates)
+            for tid, box in pool.recapture(grey, tracks):
+                self._tracker.restore(tid, box)
+            tracks, recaptured = self._tracker.tracks, tuple(pool.revived)
+            t4 = self._clock()
         same_size = self._prev_grey is not None and self._prev_grey.shape == grey.shape
         self._last_h = h if same_size else None
         self._last_dt_ns = None if self._prev_t_ns is None else frame.t_ns - self._prev_t_ns
         self._prev_grey, self._prev_t_ns = grey, frame.t_ns
-        timings = {"motion": (t1 - t0) * 1e3, "detect": (t2 - t1) * 1e3, "track": (t3 - t2) * 1e3, "total": (t3 - t0) * 1e3}
-        return StepResult(frame.index, frame.t_ns, motion, blobs, detections, tracks, timings)
+        timings = {"motion": (t1 - t0) * 1e3, "detect": (t2 - t1) * 1e3, "track": (t3 - t2) * 1e3,
+                   "learn": (t4 - t3) * 1e3, "total": (t4 - t0) * 1e3}
+        return StepResult(frame.index, frame.t_ns, motion, blobs, detections, tracks, timings, lessons, recaptured)

@@ -93,6 +93,10 @@ class TrackerConfig:
     # A coasting track whose centroid is this far outside the image is removed: larger keeps
     # tracks grazing the edge (re-entry keeps the ID), smaller frees the ones that left.
     exit_margin_px: float = 0.0
+    # Two confirmed tracks whose overlap covers this share of the smaller box are one target:
+    # the one a detection measured (else the older) stays, the other is dropped (not lost).
+    # Lower merges neighbours in a tight convoy; > 1 disables (the paper has no such rule).
+    duplicate_containment: float = 0.7
     association: AssociationConfig = field(default_factory=AssociationConfig)
     kalman: KalmanConfig = field(default_factory=KalmanConfig)
 
@@ -103,5 +107,7 @@ class TrackerConfig:
         _require(self, "max_coast_s", _finite(self.max_coast_s) and self.max_coast_s > 0, "a finite number > 0")
         _require(self, "max_coast_frames", isinstance(self.max_coast_frames, int)
                  and self.max_coast_frames >= 1, "an int >= 1")
+        _require(self, "duplicate_containment", _finite(self.duplicate_containment) and self.duplicate_containment > 0,
+                 "a finite number > 0 (> 1 disables)")
         _require(self, "exit_margin_px", _finite(self.exit_margin_px) and self.exit_margin_px >= 0,
                  "a finite number >= 0")

@@ -22,11 +22,12 @@ from typing import Callable, Iterator
 import numpy as np
 
 from tracking.association import TrackAction, associate
+from tracking.geometry import intersection_area
 from tracking.kalman import BoxFilter
 from tracking.track_config import TrackerConfig
 from tracking.types import Detections
 
-__all__ = ["TrackState", "Track", "SearchFn", "next_state", "Tracker", "PUBLISH_COAST_FRAMES", "published"]
+__all__ = ["TrackState", "Track", "SearchFn", "ClaimFn", "next_state", "Tracker", "PUBLISH_COAST_FRAMES", "published"]
 
 
 class TrackState(str, Enum):
@@ -40,7 +41,7 @@ class TrackState(str, Enum):
 class Track:
     """One target as the rest of the system sees it, in the current image's pixels.
 
-    ``hits`` counts Object corrections (birth included), ``misses`` consecutive frames without
+    ``hits`` counts Object and near-gate corrections (birth included), ``misses`` consecutive frames without
     any measurement, ``coast_s`` the time since the last one; ``confidence`` is the share of
     the last ``window_frames`` frames with a measurement. ``action`` is this frame's association
     outcome and ``searched`` says the measurement came from the search seam instead.
@@ -57,10 +58,16 @@ class Track:
     coast_s: float
     action: TrackAction = TrackAction.CORRECT
     searched: bool = False
+    # This frame's measurement (the associated detection, or the search result), None if none:
+    # the P-expert learns from it when ``action`` is CORRECT and ``searched`` is False.
+    measured_xywh_px: tuple[float, float, float, float] | None = None
 
 
 # Given a predicted track the association did not correct, return a measured xywh_px box or None.
 SearchFn = Callable[[Track], np.ndarray | tuple[float, float, float, float] | None]
+# Given an unclaimed detection about to be born, return the ID of a lost target it is (to be
+# restored under that ID, confirmed) or None for a new ID. Must never return a live ID.
+ClaimFn = Callable[[np.ndarray], int | None]
 
 
 def next_state(state: TrackState, measured: bool, hits: int, age_frames: int, misses: int,
@@ -93,17 +100,51 @@ class _Entry:
     recent: tuple[bool, ...] = (True,)
     action: TrackAction = TrackAction.CORRECT
     searched: bool = False
+    measured: tuple[float, float, float, float] | None = None
 
     def view(self, window: int) -> Track:
         return Track(self.id, self.state, tuple(float(v) for v in self.filt.xywh_px),
                      tuple(float(v) for v in self.filt.velocity_px_s), sum(self.recent) / window,
-                     self.age, self.hits, self.misses, self.coast_s, self.action, self.searched)
+                     self.age, self.hits, self.misses, self.coast_s, self.action, self.searched, self.measured)
 
 
 def _outside(xywh_px: np.ndarray, image_size: tuple[int, int], margin_px: float) -> bool:
     cx, cy = xywh_px[0] + xywh_px[2] / 2, xywh_px[1] + xywh_px[3] / 2
     w, h = image_size
     return not (-margin_px <= cx <= w + margin_px and -margin_px <= cy <= h + margin_px)
+
+
+_MEASURING = (TrackAction.CORRECT, TrackAction.RESIZE, TrackAction.SPLIT, TrackAction.NEAR)
+
+
+def _drop_duplicates(entries: list[_Entry], containment: float) -> tuple[list[_Entry], list[_Entry]]:
+    """Split confirmed/coasting tracks into kept ones and duplicates: of two whose overlap
+    covers ``containment`` of the smaller box, the one measured by a detection this frame
+    wins, then the older (lower ID). A search can lock onto part of a car that another track
+    follows; the sliver would otherwise live on as long as the cascade finds it."""
+    if containment > 1 or len(entries) < 2:
+        return entries, []
+    idx = [i for i, e in enumerate(entries) if e.state is not TrackState.TENTATIVE]
+    if len(idx) < 2:
+        return entries, []
+    boxes = np.array([entries[i].filt.xywh_px for i in idx]).reshape(-1, 4)
+    inter = intersection_area(boxes, boxes)
+    area = np.maximum(boxes[:, 2] * boxes[:, 3], 1e-9)
+    cover = inter / np.minimum(area[:, None], area[None, :])
+    rank = sorted(range(len(idx)), key=lambda k: (not _detected(entries[idx[k]]), entries[idx[k]].id))
+    dropped: set[int] = set()
+    for a_pos, a in enumerate(rank):
+        if a in dropped:
+            continue
+        for b in rank[a_pos + 1:]:
+            if b not in dropped and cover[a, b] >= containment:
+                dropped.add(b)
+    gone = {idx[k] for k in dropped}
+    return [e for i, e in enumerate(entries) if i not in gone], [e for i, e in enumerate(entries) if i in gone]
+
+
+def _detected(e: _Entry) -> bool:
+    return e.measured is not None and not e.searched
 
 
 class Tracker:
@@ -114,13 +155,17 @@ class Tracker:
         self._ids = ids if ids is not None else itertools.count(1)
         self._entries: list[_Entry] = []
         self.removed: tuple[Track, ...] = ()  # tracks removed by the last update, final state REMOVED
+        self.duplicates: tuple[Track, ...] = ()  # tracks dropped by the last update as another's duplicate
 
     def update(self, detections: Detections, h_prev_to_cur: np.ndarray | None, dt_s: float,
-               image_size: tuple[int, int], search: SearchFn | None = None) -> tuple[Track, ...]:
+               image_size: tuple[int, int], search: SearchFn | None = None,
+               claim: ClaimFn | None = None) -> tuple[Track, ...]:
         """Advance by one frame; return all live tracks (the caller publishes confirmed ones).
 
         ``h_prev_to_cur`` maps the previous image to this one (None: no estimate, states stay
         put); ``dt_s`` is the capture-time difference; ``image_size`` is (width, height).
+        ``search`` measures confirmed tracks the association left without a detection;
+        ``claim`` may give an unclaimed detection the ID of a lost target instead of a new one.
         """
         if not (isinstance(dt_s, numbers.Real) and math.isfinite(dt_s) and dt_s >= 0):
             raise ValueError(f"Tracker.update: dt_s must be a finite number >= 0, got {dt_s!r}")
@@ -135,29 +180,60 @@ class Tracker:
         live, removed = [], []
         for e, act, j in zip(self._entries, assoc.track_action, assoc.track_det):
             e.action, e.searched = TrackAction(act), False
-            box = det[j] if e.action in (TrackAction.CORRECT, TrackAction.RESIZE, TrackAction.SPLIT) else None
-            if box is None and search is not None and e.state is not TrackState.TENTATIVE:
+            box = det[j] if e.action in _MEASURING else None
+            # A fragment or a near (non-overlapping) detection may be a part of the target or a
+            # neighbour: the search (the cascade knows the target's look) goes first and the
+            # detection is the fallback. An Object or a lone resized blob is the target's own.
+            if (box is None or e.action in (TrackAction.SPLIT, TrackAction.NEAR)) and search is not None \
+                    and e.state is not TrackState.TENTATIVE:
                 found = search(e.view(win))
                 if found is not None:
                     box, e.searched = np.asarray(found, float).reshape(4), True
             if box is not None:
-                e.filt.correct(box, update_size=e.action is not TrackAction.SPLIT)
+                e.filt.correct(box, update_size=e.searched or e.action is not TrackAction.SPLIT)
+            e.measured = None if box is None else tuple(float(v) for v in box)
             measured = box is not None
             e.age += 1
-            e.hits += int(e.action is TrackAction.CORRECT)
+            e.hits += int(e.action in (TrackAction.CORRECT, TrackAction.NEAR))
             e.misses = 0 if measured else e.misses + 1
             e.coast_s = 0.0 if measured else e.coast_s + float(dt_s)
             e.recent = (e.recent + (measured,))[-win:]
             outside = _outside(e.filt.xywh_px, image_size, cfg.exit_margin_px)
             e.state = next_state(e.state, measured, e.hits, e.age, e.misses, e.coast_s, outside, cfg)
             (removed if e.state is TrackState.REMOVED else live).append(e)
+        live, dup = _drop_duplicates(live, cfg.duplicate_containment)
+        for e in dup:
+            e.state = TrackState.REMOVED
 
         first = TrackState.CONFIRMED if cfg.confirm_hits <= 1 else TrackState.TENTATIVE
         for j in assoc.new_dets:
-            live.append(_Entry(next(self._ids), BoxFilter(det[j], cfg.kalman), first))
-        self._entries = live
+            old = claim(det[j]) if claim is not None else None
+            if old is not None:
+                live.append(self._restored(int(old), det[j], searched=False))
+            else:
+                entry = _Entry(next(self._ids), BoxFilter(det[j], cfg.kalman), first)
+                entry.measured = tuple(float(v) for v in det[j])
+                live.append(entry)
+        self._entries = sorted(live, key=lambda e: e.id)
         self.removed = tuple(e.view(win) for e in removed)
-        return tuple(e.view(win) for e in live)
+        self.duplicates = tuple(e.view(win) for e in dup)
+        return self.tracks
+
+    def _restored(self, track_id: int, xywh_px: np.ndarray, searched: bool) -> _Entry:
+        if any(e.id == track_id for e in self._entries):
+            raise ValueError(f"Tracker: ID {track_id} is live; a lost target cannot be restored over it")
+        cfg = self.config
+        e = _Entry(track_id, BoxFilter(np.asarray(xywh_px, float), cfg.kalman), TrackState.CONFIRMED,
+                   hits=cfg.confirm_hits, searched=searched)
+        e.measured = tuple(float(v) for v in np.asarray(xywh_px, float).reshape(4))
+        return e
+
+    def restore(self, track_id: int, xywh_px: np.ndarray) -> Track:
+        """Re-insert a lost target found by a full-frame scan, under its old ID and confirmed
+        (it was confirmed before it was lost); velocity starts at zero."""
+        e = self._restored(int(track_id), xywh_px, searched=True)
+        self._entries = sorted(self._entries + [e], key=lambda x: x.id)
+        return e.view(self.config.window_frames)
 
     @property
     def tracks(self) -> tuple[Track, ...]:

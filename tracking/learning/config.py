@@ -21,6 +21,7 @@ __all__ = [
     "NNConfig",
     "ExpertConfig",
     "FlowConfig",
+    "ReacquireConfig",
     "LearningConfig",
 ]
 
@@ -283,6 +284,44 @@ class FlowConfig:
 
 
 @dataclass(frozen=True, slots=True)
+class ReacquireConfig:
+    """Lost targets: how long their models are kept and how they are re-captured (paper §5.3)."""
+
+    # A removed (left the view, or coasted out) confirmed target's model is kept this long:
+    # longer re-captures after long absences, costs scan time and risks claiming a look-alike.
+    lost_timeout_s: float = 60.0
+    # Lost targets kept at most (oldest dropped first): bounds memory and scan time in busy scenes.
+    max_lost: int = 16
+    # Lost targets whose full-frame scan advances one chunk per frame (round robin): bounds the
+    # per-frame cost at ~max_full_windows x this; more re-captures sooner.
+    scans_per_frame: int = 1
+    # A new motion detection is compared with the lost targets before it gets a new ID: the
+    # cheap NN similarity of its box picks at most this many candidates for a local cascade.
+    claim_candidates: int = 2
+    # Relative NN similarity of the detection's box needed to become a candidate at all.
+    claim_min_similarity: float = 0.5
+    # A full-frame hit on a window a live track already overlaps by this IoU is that track,
+    # not the lost target.
+    live_iou: float = 0.2
+    # Where a lost target may be found: within reach_base_boxes + max_speed_boxes_s x (time
+    # unseen) box lengths of its last box carried into the current image. A car at 50 km/h
+    # covers ~3 lengths a second; larger re-captures after a wrong carry (no motion estimate),
+    # smaller keeps look-alikes elsewhere in the image from being claimed.
+    reach_base_boxes: float = 2.0
+    max_speed_boxes_s: float = 3.0
+
+    def __post_init__(self) -> None:
+        _require(self, "lost_timeout_s", _finite(self.lost_timeout_s) and self.lost_timeout_s >= 0, "a finite number >= 0")
+        for n in ("max_lost", "scans_per_frame", "claim_candidates"):
+            _require(self, n, _int(getattr(self, n)) and getattr(self, n) >= 0, "an int >= 0")
+        _require(self, "claim_min_similarity", _finite(self.claim_min_similarity) and 0 <= self.claim_min_similarity < 1,
+                 "in [0, 1)")
+        _require(self, "live_iou", _finite(self.live_iou) and 0 <= self.live_iou < 1, "in [0, 1)")
+        for n in ("reach_base_boxes", "max_speed_boxes_s"):
+            _require(self, n, isinstance(getattr(self, n), numbers.Real) and getattr(self, n) >= 0, "a number >= 0 (inf: anywhere)")
+
+
+@dataclass(frozen=True, slots=True)
 class LearningConfig:
     """Everything one :class:`tracking.learning.cascade.TargetModel` needs."""
 
@@ -292,9 +331,15 @@ class LearningConfig:
     nn: NNConfig = field(default_factory=NNConfig)
     experts: ExpertConfig = field(default_factory=ExpertConfig)
     flow: FlowConfig = field(default_factory=FlowConfig)
+    reacquire: ReacquireConfig = field(default_factory=ReacquireConfig)
+    # Seed of the per-target random generators (ferns, warps, reservoirs); each target's is
+    # derived from (seed, track id), so a model does not depend on the order targets were born.
+    seed: int = 0
     # Variance filter: windows below this fraction of the birth patch's grey-level variance
     # are rejected (paper: one half); lower keeps bland looks of the target, passes more ground.
     min_var_frac: float = 0.5
 
     def __post_init__(self) -> None:
         _require(self, "min_var_frac", _finite(self.min_var_frac) and 0 <= self.min_var_frac <= 1, "in [0, 1]")
+        _require(self, "seed", _int(self.seed) and self.seed >= 0, "an int >= 0")
+

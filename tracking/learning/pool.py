@@ -1,0 +1,185 @@
+"""The per-target models of one pipeline: birth, learning, loss and re-capture (paper §5).
+
+:class:`ModelPool` is the stateful shell the pipeline owns beside its tracker. Per frame:
+
+1. ``search(grey, prev_grey)`` gives the tracker its ``SearchFn`` (cascade near the Kalman
+   prediction, else median flow) for confirmed tracks the association did not correct;
+2. ``claim(grey)`` gives it a ``ClaimFn``: before a detection gets a new ID it is compared
+   with the lost targets (cheap NN similarity of its box picks candidates, a local cascade
+   around it decides), so a returning target keeps its old ID;
+3. ``update(grey, tracks, removed, t_ns)`` learns: a model is born when a track is first
+   confirmed on a detection, every "Object" frame teaches it (P-expert: the associated
+   detection; N-expert: the windows it wrongly accepts; the other live targets' boxes), and
+   the model of a removed track becomes *lost*; lost models expire after ``lost_timeout_s``
+   or beyond ``max_lost`` (oldest first);
+4. ``recapture(grey, tracks)`` advances the full-frame scan of ``scans_per_frame`` lost
+   targets by one chunk each (round robin) and returns the ones found away from live tracks,
+   for the tracker to restore under their old IDs.
+
+A lost target is only accepted where it could have got to: its last box is carried by the
+frame-to-frame homographies (so a target that left the view is looked for where the ground it
+stood on went) and the reach grows at ``max_speed_boxes_s`` box lengths per second unseen.
+This is what keeps a look-alike that just left through the top from claiming a car in the
+middle of the image.
+
+Nothing learns from a search result, a coasting track or a lost target (no learning while a
+target is unseen). Each target's random generator is seeded from (config seed, track id).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from tracking.learning.cascade import LearnReport, TargetModel
+from tracking.geometry import apply_homography
+from tracking.kalman import carry_size
+from tracking.learning.config import LearningConfig, ReacquireConfig
+from tracking.learning.experts import iou_with, should_learn
+from tracking.learning.patches import prepare
+from tracking.learning.search import search_fn
+from tracking.tracker import ClaimFn, SearchFn, Track, TrackState
+
+__all__ = ["LostTarget", "ModelPool"]
+
+
+@dataclass(slots=True)
+class LostTarget:
+    """A lost target's model, and where it was last seen, carried into each new frame by the
+    frame-to-frame homography (it may lie outside the image)."""
+
+    model: TargetModel
+    lost_t_ns: int
+    xywh_px: np.ndarray
+    unseen_s: float = 0.0
+
+    def carry(self, h: np.ndarray | None, dt_s: float) -> None:
+        self.unseen_s += dt_s
+        if h is None:
+            return
+        c = self.xywh_px[:2] + self.xywh_px[2:] / 2
+        wh = carry_size(self.xywh_px[2:], h, c)
+        c = apply_homography(h, c[None, :])[0]
+        self.xywh_px = np.concatenate([c - wh / 2, wh])
+
+    def reachable(self, box_xywh_px: np.ndarray, config: ReacquireConfig) -> bool:
+        """Could the target have moved from where it was lost to ``box_xywh_px`` by now?"""
+        b = np.asarray(box_xywh_px, float).reshape(4)
+        size = max(float(np.max(self.xywh_px[2:])), float(np.max(b[2:])), 1.0)
+        d = np.linalg.norm((b[:2] + b[2:] / 2) - (self.xywh_px[:2] + self.xywh_px[2:] / 2)) / size
+        return bool(d <= config.reach_base_boxes + config.max_speed_boxes_s * self.unseen_s)
+
+
+class ModelPool:
+    """One :class:`TargetModel` per confirmed track, and the lost ones awaiting re-capture."""
+
+    def __init__(self, config: LearningConfig | None = None) -> None:
+        self.config = config or LearningConfig()
+        self.models: dict[int, TargetModel] = {}
+        self.lost: dict[int, LostTarget] = {}  # insertion order = order lost
+        self._scan_cursor = 0
+        self.revived: list[int] = []  # IDs restored this frame (claims and scans), see begin_frame
+
+    def begin_frame(self, h_prev_to_cur: np.ndarray | None, dt_s: float) -> None:
+        """Call before the frame's tracker update: carries the lost targets' last boxes into
+        this frame; ``revived`` then collects this frame's restorations."""
+        self.revived = []
+        for lt in self.lost.values():
+            lt.carry(h_prev_to_cur, dt_s)
+
+    def _rng(self, track_id: int) -> np.random.Generator:
+        return np.random.default_rng([self.config.seed, int(track_id)])
+
+    def _revive(self, track_id: int, box_xywh_px: np.ndarray) -> None:
+        model = self.lost.pop(track_id).model
+        model.last_xywh_px = np.asarray(box_xywh_px, float).reshape(4)
+        self.models[track_id] = model
+        self.revived.append(track_id)
+
+    # ------------------------------------------------------------------ tracker seams
+
+    def search(self, grey: np.ndarray, prev_grey: np.ndarray | None) -> SearchFn:
+        return search_fn(self.models, grey, prev_grey)
+
+    def claim(self, grey: np.ndarray) -> ClaimFn:
+        rc, nn_thr = self.config.reacquire, self.config.nn.threshold
+
+        def claim(det_xywh_px: np.ndarray) -> int | None:
+            if not self.lost or rc.claim_candidates == 0:
+                return None
+            scored = sorted((-lt.model.similarity(grey, det_xywh_px), tid) for tid, lt in self.lost.items()
+                            if lt.reachable(det_xywh_px, rc))
+            for neg_sim, tid in scored[:rc.claim_candidates]:
+                if -neg_sim < rc.claim_min_similarity:
+                    break
+                model = self.lost[tid].model
+                found = model.detect(grey, np.asarray(det_xywh_px, float)).box_xywh_px
+                if found is not None or -neg_sim >= nn_thr:
+                    self._revive(tid, det_xywh_px)
+                    return tid
+            return None
+
+        return claim
+
+    # ------------------------------------------------------------------ learning and loss
+
+    def update(self, grey: np.ndarray, tracks: tuple[Track, ...], removed: tuple[Track, ...],
+               t_ns: int, duplicates: tuple[Track, ...] = ()) -> dict[int, LearnReport]:
+        """Births, one P-N lesson per "Object" track, and loss; returns the lessons by track ID.
+
+        ``removed`` tracks' models become lost; ``duplicates``' models are discarded."""
+        for t in duplicates:
+            self.models.pop(t.id, None)
+        for t in removed:
+            model = self.models.pop(t.id, None)
+            if model is not None:
+                self.lost[t.id] = LostTarget(model, int(t_ns), np.asarray(t.xywh_px, float))
+        rc = self.config.reacquire
+        for tid in [tid for tid, lt in self.lost.items() if (t_ns - lt.lost_t_ns) * 1e-9 > rc.lost_timeout_s]:
+            del self.lost[tid]
+        while len(self.lost) > rc.max_lost:
+            del self.lost[next(iter(self.lost))]
+
+        lessons: dict[int, LearnReport] = {}
+        boxes = np.array([t.xywh_px for t in tracks], float).reshape(-1, 4)
+        for i, t in enumerate(tracks):
+            if t.state is not TrackState.CONFIRMED or t.measured_xywh_px is None or not should_learn(t.action, t.searched):
+                continue
+            det = np.asarray(t.measured_xywh_px, float)
+            model = self.models.get(t.id)
+            if model is None:
+                try:
+                    self.models[t.id] = TargetModel.init(grey, det, self._rng(t.id), self.config)
+                except ValueError:  # box too small or not inside the image: try again next frame
+                    pass
+                continue
+            others = np.delete(boxes, i, axis=0)
+            lessons[t.id] = model.learn(grey, det, others)
+        return lessons
+
+    # ------------------------------------------------------------------ re-capture
+
+    def recapture(self, grey: np.ndarray, tracks: tuple[Track, ...]) -> list[tuple[int, np.ndarray]]:
+        """One chunk of full-frame scan for the next lost targets; ``[(id, box)]`` found away
+        from the live tracks (already moved back among the live models)."""
+        rc = self.config.reacquire
+        if not self.lost or rc.scans_per_frame == 0:
+            return []
+        ids = list(self.lost)
+        n = min(rc.scans_per_frame, len(ids))
+        start = self._scan_cursor % len(ids)
+        chosen = [ids[(start + k) % len(ids)] for k in range(n)]
+        self._scan_cursor = start + n
+        pf = prepare(grey, self.config.patch.fern_blur_sigma_px)
+        live = np.array([t.xywh_px for t in tracks], float).reshape(-1, 4)
+        found = []
+        for tid in chosen:
+            lt = self.lost[tid]
+            box = lt.model.detect(pf, None).box_xywh_px
+            if box is None or not lt.reachable(box, rc) or (len(live) and float(iou_with(live, box).max()) >= rc.live_iou):
+                continue
+            self._revive(tid, box)
+            found.append((tid, box))
+            live = np.vstack([live, box])
+        return found
