@@ -27,7 +27,7 @@ from bench.datasets import DatasetError, data_root, read_uav123_groundtruth, rea
 from bench.report import BENCHMARKS_MD, provenance, write_section
 from tracking.evaluation import mot_metrics, score_auto_initialised, score_single_target
 from tracking.motion import HomographyPrior
-from tracking.pipeline import Pipeline
+from tracking.pipeline import Pipeline, PipelineConfig
 from tracking.tracker import published
 
 __all__ = ["run_sim", "run_source", "main"]
@@ -51,8 +51,10 @@ def _progress(label: str, k: int, n: int) -> None:
         print(f"{label}: {k + 1}/{n} frames", file=sys.stderr)
 
 
-def run_sim(name: str, seed: int, n_frames: int | None) -> tuple[RunOutput, np.ndarray]:
-    """Our tracker on a simulated scenario; returns its rows and the ground-truth rows."""
+def run_sim(name: str, seed: int, n_frames: int | None,
+            config: PipelineConfig | None = None) -> tuple[RunOutput, np.ndarray]:
+    """Our tracker on a simulated scenario; returns its rows and the ground-truth rows
+    (frame, vehicle id, x, y, w, h, visibility) of every vehicle in view."""
     from sitl.render import Simulator
     from sitl.scenarios import build
     from sitl.telemetry import telemetry_at_frames
@@ -63,7 +65,7 @@ def run_sim(name: str, seed: int, n_frames: int | None) -> tuple[RunOutput, np.n
     sim = Simulator(sc)
     tel = telemetry_at_frames(sc)
     r_bc = sc.flight.mount.r_body_from_cam()
-    pipe = Pipeline()
+    pipe = Pipeline(config)
     rows, gt, ms = [], [], []
     for k in range(sc.n_frames):
         f = sim.render(k)
@@ -75,15 +77,16 @@ def run_sim(name: str, seed: int, n_frames: int | None) -> tuple[RunOutput, np.n
         t = f.truth
         for vid, box, vis, iv in zip(t.ids, t.xywh_px, t.visibility, t.in_view):
             if iv and vis > 0:
-                gt.append([k, vid, *box])
+                gt.append([k, vid, *box, vis])
         _progress(f"bench.track {name}", k, sc.n_frames)
-    return RunOutput(np.array(rows, float).reshape(-1, 6), sc.n_frames, float(np.median(ms))), np.array(gt, float).reshape(-1, 6)
+    return RunOutput(np.array(rows, float).reshape(-1, 6), sc.n_frames, float(np.median(ms))), np.array(gt, float).reshape(-1, 7)
 
 
-def run_source(uri: str, resize: tuple[int, int] | None, n_frames: int | None) -> RunOutput:
+def run_source(uri: str, resize: tuple[int, int] | None, n_frames: int | None,
+               config: PipelineConfig | None = None) -> RunOutput:
     from companion.sources import open_source
 
-    pipe = Pipeline()
+    pipe = Pipeline(config)
     rows, ms, n = [], [], 0
     with open_source(uri, resize=resize) as src:
         total = src.info.n_frames if n_frames is None else min(n_frames, src.info.n_frames or n_frames)

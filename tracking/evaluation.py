@@ -24,6 +24,8 @@ import numpy as np
 from tracking.geometry import box_area, intersection_area, iou_matrix
 
 __all__ = [
+    "Recapture",
+    "recapture_events",
     "DEFAULT_INIT_IOU",
     "DEFAULT_MOT_IOU",
     "SUCCESS_THRESHOLDS",
@@ -372,3 +374,67 @@ def mot_metrics(
         mostly_tracked=int(r["mostly_tracked"]),
         mostly_lost=int(r["mostly_lost"]),
     )
+
+
+@dataclass(frozen=True, slots=True)
+class Recapture:
+    """One return of a ground-truth vehicle into view after an absence.
+
+    ``old_id`` is the track that followed it before it left (None: it was never tracked, the
+    event does not count); ``frames`` from the first frame it is ``min_visibility`` visible
+    again to the first frame ``old_id`` covers it (None: never within the clip); ``new_id``
+    is the first other track that covered it meanwhile, if any.
+    """
+
+    vehicle_id: int
+    left_frame: int
+    return_frame: int
+    old_id: int | None
+    frames: int | None
+    new_id: int | None
+
+
+def recapture_events(gt_rows: np.ndarray, track_rows: np.ndarray, *, min_visibility: float = 0.8,
+                     min_gap_frames: int = 10, iou_threshold: float = DEFAULT_INIT_IOU,
+                     history_frames: int = 10) -> list[Recapture]:
+    """Every return of a vehicle after at least ``min_gap_frames`` frames out of view (or under
+    ``min_visibility``), and how long the track it had before took to cover it again.
+
+    ``gt_rows`` are ``frame, vehicle_id, x, y, w, h, visibility`` for vehicles in view;
+    ``track_rows`` ``frame, id, x, y, w, h``. A track covers a vehicle at IoU >= ``iou_threshold``;
+    ``old_id`` is the track covering it most often in its last ``history_frames`` seen frames.
+    """
+    gt = np.asarray(gt_rows, float).reshape(-1, 7)
+    tr = _as_rows(track_rows, "track_rows")
+    by_frame = {int(f): tr[tr[:, 0] == f] for f in np.unique(tr[:, 0])}
+
+    def covering(frame: int, box: np.ndarray) -> list[int]:
+        rows = by_frame.get(frame)
+        if rows is None or len(rows) == 0:
+            return []
+        iou = iou_matrix(rows[:, 2:6], box[None, :])[:, 0]
+        order = np.argsort(-iou, kind="stable")
+        return [int(rows[i, 1]) for i in order if iou[i] >= iou_threshold]
+
+    events = []
+    for vid in np.unique(gt[:, 1]):
+        g = gt[(gt[:, 1] == vid) & (gt[:, 6] >= min_visibility)]
+        g = g[np.argsort(g[:, 0])]
+        frames = g[:, 0].astype(int)
+        for k in np.flatnonzero(np.diff(frames) > min_gap_frames):
+            before = g[max(0, k + 1 - history_frames): k + 1]
+            seen = [ids[0] for f, *box in before for ids in [covering(int(f), np.array(box[1:5]))] if ids]
+            old = max(set(seen), key=lambda i: (seen.count(i), -i)) if seen else None
+            back = int(frames[k + 1])
+            end = next((m for m in range(k + 2, len(frames)) if frames[m] - frames[m - 1] > min_gap_frames), len(frames))
+            took, new = None, None
+            if old is not None:
+                for f, *box in g[k + 1: end]:
+                    ids = covering(int(f), np.array(box[1:5]))
+                    if old in ids:
+                        took = int(f) - back
+                        break
+                    if ids and new is None:
+                        new = ids[0]
+            events.append(Recapture(int(vid), int(frames[k]), back, old, took, new))
+    return events

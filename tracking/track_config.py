@@ -88,6 +88,11 @@ class TrackerConfig:
     # Longest coast (seconds, real time): longer bridges occlusions, but a Kalman-only
     # prediction drifts and blocks births where it wanders.
     max_coast_s: float = 1.0
+    # Longest time a track may live on search results alone (the P-N cascade, median flow)
+    # without a motion detection: longer follows a stopped car further (it is lost, not
+    # forgotten, and a new detection re-claims its ID), shorter ends sooner the false tracks
+    # the cascade keeps finding on static texture (roof edges with parallax).
+    max_undetected_s: float = 3.0
     # Longest coast in frames (whichever limit comes first): bounds work at high frame rates.
     max_coast_frames: int = 30
     # A coasting track whose centroid is this far outside the image is removed: larger keeps
@@ -105,6 +110,8 @@ class TrackerConfig:
         _require(self, "window_frames", isinstance(self.window_frames, int)
                  and self.window_frames >= self.confirm_hits, f"an int >= confirm_hits={self.confirm_hits}")
         _require(self, "max_coast_s", _finite(self.max_coast_s) and self.max_coast_s > 0, "a finite number > 0")
+        _require(self, "max_undetected_s", _finite(self.max_undetected_s) and self.max_undetected_s > 0,
+                 "a finite number > 0")
         _require(self, "max_coast_frames", isinstance(self.max_coast_frames, int)
                  and self.max_coast_frames >= 1, "an int >= 1")
         _require(self, "duplicate_containment", _finite(self.duplicate_containment) and self.duplicate_containment > 0,

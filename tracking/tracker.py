@@ -71,9 +71,10 @@ ClaimFn = Callable[[np.ndarray], int | None]
 
 
 def next_state(state: TrackState, measured: bool, hits: int, age_frames: int, misses: int,
-               coast_s: float, outside: bool, config: TrackerConfig) -> TrackState:
-    """The lifecycle rule, after this frame's counters were updated."""
-    if state is TrackState.REMOVED or outside:
+               coast_s: float, outside: bool, config: TrackerConfig, undetected_s: float = 0.0) -> TrackState:
+    """The lifecycle rule, after this frame's counters were updated; ``undetected_s`` is the
+    time since a detection (not a search) last measured the track."""
+    if state is TrackState.REMOVED or outside or undetected_s > config.max_undetected_s + 1e-9:
         return TrackState.REMOVED
     if state is TrackState.TENTATIVE:
         if hits >= config.confirm_hits:
@@ -101,6 +102,7 @@ class _Entry:
     action: TrackAction = TrackAction.CORRECT
     searched: bool = False
     measured: tuple[float, float, float, float] | None = None
+    undetected_s: float = 0.0
 
     def view(self, window: int) -> Track:
         return Track(self.id, self.state, tuple(float(v) for v in self.filt.xywh_px),
@@ -165,7 +167,8 @@ class Tracker:
         ``h_prev_to_cur`` maps the previous image to this one (None: no estimate, states stay
         put); ``dt_s`` is the capture-time difference; ``image_size`` is (width, height).
         ``search`` measures confirmed tracks the association left without a detection;
-        ``claim`` may give an unclaimed detection the ID of a lost target instead of a new one.
+        ``claim`` may give an unclaimed detection the ID of a lost target instead of a new one,
+        and a tentative track the same, before it is ever published.
         """
         if not (isinstance(dt_s, numbers.Real) and math.isfinite(dt_s) and dt_s >= 0):
             raise ValueError(f"Tracker.update: dt_s must be a finite number >= 0, got {dt_s!r}")
@@ -199,7 +202,14 @@ class Tracker:
             e.coast_s = 0.0 if measured else e.coast_s + float(dt_s)
             e.recent = (e.recent + (measured,))[-win:]
             outside = _outside(e.filt.xywh_px, image_size, cfg.exit_margin_px)
-            e.state = next_state(e.state, measured, e.hits, e.age, e.misses, e.coast_s, outside, cfg)
+            e.undetected_s = 0.0 if measured and not e.searched else e.undetected_s + float(dt_s)
+            e.state = next_state(e.state, measured, e.hits, e.age, e.misses, e.coast_s, outside, cfg, e.undetected_s)
+            if e.state is TrackState.TENTATIVE and box is not None and claim is not None:
+                # Not yet published: a lost target may still claim it (its first detection
+                # may have been a fragment the lost model did not recognise).
+                old = claim(box)
+                if old is not None:
+                    e.id, e.state, e.hits = int(old), TrackState.CONFIRMED, max(e.hits, cfg.confirm_hits)
             (removed if e.state is TrackState.REMOVED else live).append(e)
         live, dup = _drop_duplicates(live, cfg.duplicate_containment)
         for e in dup:

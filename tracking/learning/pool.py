@@ -28,13 +28,14 @@ target is unseen). Each target's random generator is seeded from (config seed, t
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
 
 from tracking.learning.cascade import LearnReport, TargetModel
 from tracking.geometry import apply_homography
-from tracking.kalman import carry_size
+from tracking.kalman import carry_size, carry_state, homography_jacobian
 from tracking.learning.config import LearningConfig, ReacquireConfig
 from tracking.learning.experts import iou_with, should_learn
 from tracking.learning.patches import prepare
@@ -47,28 +48,37 @@ __all__ = ["LostTarget", "ModelPool"]
 @dataclass(slots=True)
 class LostTarget:
     """A lost target's model, and where it was last seen, carried into each new frame by the
-    frame-to-frame homography (it may lie outside the image)."""
+    frame-to-frame homography (it may lie outside the image) together with its last image
+    velocity: a car that drove out of view is looked for both where it was and where it would
+    be had it kept going."""
 
     model: TargetModel
     lost_t_ns: int
     xywh_px: np.ndarray
+    velocity_px_s: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(2))
     unseen_s: float = 0.0
+    moved_px: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(2))  # velocity x time
 
     def carry(self, h: np.ndarray | None, dt_s: float) -> None:
         self.unseen_s += dt_s
-        if h is None:
-            return
-        c = self.xywh_px[:2] + self.xywh_px[2:] / 2
-        wh = carry_size(self.xywh_px[2:], h, c)
-        c = apply_homography(h, c[None, :])[0]
-        self.xywh_px = np.concatenate([c - wh / 2, wh])
+        if h is not None:
+            c = self.xywh_px[:2] + self.xywh_px[2:] / 2
+            wh = carry_size(self.xywh_px[2:], h, c)
+            x, _ = carry_state(np.r_[c, self.velocity_px_s], np.zeros((4, 4)), h)
+            self.xywh_px, self.velocity_px_s = np.concatenate([x[:2] - wh / 2, wh]), x[2:]
+            self.moved_px = homography_jacobian(h, c) @ self.moved_px
+        self.moved_px = self.moved_px + self.velocity_px_s * dt_s
 
     def reachable(self, box_xywh_px: np.ndarray, config: ReacquireConfig) -> bool:
-        """Could the target have moved from where it was lost to ``box_xywh_px`` by now?"""
+        """Could the target have moved from where it was lost to ``box_xywh_px`` by now? The
+        distance counts from the nearer of its carried box and that box moved on at its last
+        velocity."""
         b = np.asarray(box_xywh_px, float).reshape(4)
         size = max(float(np.max(self.xywh_px[2:])), float(np.max(b[2:])), 1.0)
-        d = np.linalg.norm((b[:2] + b[2:] / 2) - (self.xywh_px[:2] + self.xywh_px[2:] / 2)) / size
-        return bool(d <= config.reach_base_boxes + config.max_speed_boxes_s * self.unseen_s)
+        c = self.xywh_px[:2] + self.xywh_px[2:] / 2
+        d = (b[:2] + b[2:] / 2) - c
+        dist = min(np.linalg.norm(d), np.linalg.norm(d - self.moved_px)) / size
+        return bool(dist <= config.reach_base_boxes + config.max_speed_boxes_s * self.unseen_s)
 
 
 class ModelPool:
@@ -134,7 +144,8 @@ class ModelPool:
         for t in removed:
             model = self.models.pop(t.id, None)
             if model is not None:
-                self.lost[t.id] = LostTarget(model, int(t_ns), np.asarray(t.xywh_px, float))
+                self.lost[t.id] = LostTarget(model, int(t_ns), np.asarray(t.xywh_px, float),
+                                             np.asarray(t.velocity_px_s, float))
         rc = self.config.reacquire
         for tid in [tid for tid, lt in self.lost.items() if (t_ns - lt.lost_t_ns) * 1e-9 > rc.lost_timeout_s]:
             del self.lost[tid]

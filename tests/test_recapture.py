@@ -1,0 +1,91 @@
+"""Lost targets and their return: the re-capture metric, the tracker's restore/claim seams,
+duplicate suppression and the reach gate of lost targets (paper §5.3)."""
+
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+import pytest
+
+from tracking.evaluation import recapture_events
+from tracking.learning.config import ReacquireConfig
+from tracking.learning.pool import LostTarget
+from tracking.track_config import TrackerConfig
+from tracking.tracker import Tracker, TrackState
+from tracking.types import Detections
+
+
+def _dets(*boxes) -> Detections:
+    b = np.array(boxes, float).reshape(-1, 4)
+    return Detections(b, np.ones(len(b)), np.full(len(b), 5))
+
+
+def _gt(vid: int, frames, box=(100, 100, 20, 10), vis: float = 1.0) -> list[list[float]]:
+    return [[f, vid, *box, vis] for f in frames]
+
+
+def test_recapture_events_measure_frames_to_the_old_id_and_note_a_new_one() -> None:
+    gt = np.array(_gt(1, range(0, 20)) + _gt(1, range(40, 60)) + _gt(2, range(0, 10), (300, 50, 20, 10))
+                  + _gt(2, range(30, 40), (300, 50, 20, 10)), float)
+    tracks = ([[f, 7, 101, 100, 20, 10] for f in range(0, 20)] + [[f, 9, 100, 101, 20, 10] for f in range(40, 45)]
+              + [[f, 7, 100, 100, 20, 10] for f in range(45, 60)])
+    ev = {e.vehicle_id: e for e in recapture_events(gt, np.array(tracks, float))}
+    assert (ev[1].left_frame, ev[1].return_frame, ev[1].old_id, ev[1].frames, ev[1].new_id) == (19, 40, 7, 5, 9)
+    assert ev[2].old_id is None and ev[2].frames is None  # never tracked: does not count
+
+
+def test_a_partly_hidden_return_starts_counting_when_it_is_visible_enough() -> None:
+    gt = np.array(_gt(1, range(0, 20)) + _gt(1, range(40, 45), vis=0.5) + _gt(1, range(45, 60)), float)
+    tracks = [[f, 3, 100, 100, 20, 10] for f in list(range(0, 20)) + list(range(47, 60))]
+    (e,) = recapture_events(gt, np.array(tracks, float))
+    assert (e.return_frame, e.frames) == (45, 2)
+
+
+def test_a_claimed_detection_is_born_confirmed_under_the_lost_id() -> None:
+    trk = Tracker(TrackerConfig(), ids=itertools.count(1))
+    trk.update(_dets((10, 10, 20, 10)), np.eye(3), 0.04, (640, 480))
+    out = trk.update(_dets((10, 10, 20, 10), (300, 200, 20, 10)), np.eye(3), 0.04, (640, 480),
+                     claim=lambda box: 42 if box[0] > 100 else None)
+    by_id = {t.id: t for t in out}
+    assert set(by_id) == {1, 42}
+    assert by_id[42].state is TrackState.CONFIRMED and by_id[42].measured_xywh_px == (300, 200, 20, 10)
+    nxt = trk.update(_dets((12, 10, 20, 10), (303, 200, 20, 10), (500, 400, 20, 10)), np.eye(3), 0.04, (640, 480))
+    assert sorted(t.id for t in nxt) == [1, 2, 42]  # the counter is not consumed by a restoration
+
+
+def test_restore_refuses_a_live_id() -> None:
+    trk = Tracker(TrackerConfig(), ids=itertools.count(1))
+    trk.update(_dets((10, 10, 20, 10)), np.eye(3), 0.04, (640, 480))
+    assert trk.restore(5, np.array([200, 200, 20, 10.0])).id == 5
+    assert [t.id for t in trk.tracks] == [1, 5]
+    with pytest.raises(ValueError, match="live"):
+        trk.restore(5, np.array([300, 200, 20, 10.0]))
+
+
+def test_a_searched_sliver_inside_a_detected_track_is_dropped_as_a_duplicate() -> None:
+    trk = Tracker(TrackerConfig(confirm_hits=1, window_frames=1), ids=itertools.count(1))
+    trk.update(_dets((100, 100, 40, 20), (100, 130, 30, 8)), np.eye(3), 0.04, (640, 480))
+    # Frame 2: the big car is detected; the sliver's search locks onto the car's top edge.
+    out = trk.update(_dets((100, 100, 40, 20)), np.eye(3), 0.04, (640, 480),
+                     search=lambda t: np.array([104, 102, 30, 8.0]) if t.id == 2 else None)
+    assert [t.id for t in out] == [1]
+    assert [t.id for t in trk.duplicates] == [2] and trk.removed == ()
+    # Side by side (a convoy) they are not duplicates.
+    trk2 = Tracker(TrackerConfig(confirm_hits=1, window_frames=1), ids=itertools.count(1))
+    trk2.update(_dets((100, 100, 40, 20), (145, 100, 40, 20)), np.eye(3), 0.04, (640, 480))
+    assert len(trk2.update(_dets((100, 100, 40, 20), (145, 100, 40, 20)), np.eye(3), 0.04, (640, 480))) == 2
+
+
+def test_a_lost_target_is_looked_for_where_its_ground_went_and_within_its_reach() -> None:
+    cfg = ReacquireConfig(reach_base_boxes=2.0, max_speed_boxes_s=3.0)
+    lt = LostTarget(model=None, lost_t_ns=0, xywh_px=np.array([-30.0, 100, 20, 10]))  # left through the left edge
+    pan = np.array([[1, 0, 50.0], [0, 1, 0], [0, 0, 1]])  # the camera pans back: ground moves right
+    for _ in range(4):
+        lt.carry(pan, 0.04)
+    np.testing.assert_allclose(lt.xywh_px, [170, 100, 20, 10])
+    assert lt.reachable(np.array([175, 102, 20, 10.0]), cfg)
+    assert not lt.reachable(np.array([500, 300, 20, 10.0]), cfg)  # a look-alike across the image
+    for _ in range(100):  # 4 s unseen: reach 2 + 12 box lengths = 280 px
+        lt.carry(np.eye(3), 0.04)
+    assert lt.reachable(np.array([420, 100, 20, 10.0]), cfg) and not lt.reachable(np.array([520, 100, 20, 10.0]), cfg)
