@@ -1,0 +1,80 @@
+"""The full system (P-N learning on) end to end on simulated clips, against the simulator's
+ground truth: a target that leaves the view comes back under its old ID, and two look-alike
+cars that cross keep theirs (paper §5, issue "P-N learning")."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from sitl import scenarios
+from sitl.flight import FlightScript, Mount
+from sitl.render import Simulator
+from sitl.scenarios import Scenario
+from sitl.telemetry import telemetry_at_frames
+from sitl.vehicles import SpeedProfile, VehicleSpec
+from sitl.world import Road, WorldSpec
+from tracking.evaluation import recapture_events
+from tracking.geometry import iou_matrix
+from tracking.motion import HomographyPrior
+from tracking.pipeline import Pipeline
+from tracking.prior import homography_prior
+from tracking.tracker import published
+from tracking.types import Frame
+
+
+def _fly(sc: Scenario) -> tuple[np.ndarray, np.ndarray]:
+    """Published track rows and ground-truth rows (with visibility) of a whole clip."""
+    sim, tel = Simulator(sc), telemetry_at_frames(sc)
+    r_bc = sc.flight.mount.r_body_from_cam()
+    pipe = Pipeline()
+    rows, gt = [], []
+    for k in range(sc.n_frames):
+        f = sim.render(k)
+        prior = HomographyPrior(homography_prior(sim.k, r_bc, tel[k - 1], tel[k]), confident=True) if k else None
+        res = pipe.step(Frame(k, f.t_ns, f.image_bgr), prior)
+        rows += [[k, t.id, *t.xywh_px] for t in published(res.tracks)]
+        t = f.truth
+        gt += [[k, v, *b, vis] for v, b, vis, iv in zip(t.ids, t.xywh_px, t.visibility, t.in_view) if iv and vis > 0]
+    return np.array(rows, float).reshape(-1, 6), np.array(gt, float).reshape(-1, 7)
+
+
+def test_a_target_that_leaves_the_view_is_recaptured_with_its_old_id() -> None:
+    """out-of-view to frame 285: the camera yaws away from the convoy at 6 s and back; the
+    lead car (vehicle 1) is fully visible again from frame ~261."""
+    rows, gt = _fly(scenarios.build("out-of-view", seed=0, n_frames=285))
+    events = [e for e in recapture_events(gt, rows) if e.vehicle_id == 1]
+    assert len(events) == 1, events  # the premise: it left once and came back within the clip
+    (e,) = events
+    assert e.old_id is not None, "the car must have been tracked before it left"
+    assert e.frames is not None and e.frames <= 15, f"not re-captured under ID {e.old_id} within 15 frames: {e}"
+
+
+def _crossing() -> Scenario:
+    """Two identical grey cars in opposite lanes pass each other under a hovering nadir camera."""
+    road = ((0.0, -150.0), (0.0, 150.0))
+    grey = (128, 128, 130)
+    cars = (
+        VehicleSpec(1, road, SpeedProfile.constant(7.0), start_m=150 - 32, colour_bgr=grey),
+        VehicleSpec(2, tuple(reversed(road)), SpeedProfile.constant(7.0), start_m=150 - 32, colour_bgr=grey),
+    )
+    flight = FlightScript(waypoints=((0.0, 0.0, 0.0),), alt_knots=((0.0, 80.0),), yaw_mode="fixed", yaw_deg=0.0,
+                          wobble_deg=0.5, mount=Mount(pitch_deg=-90.0))
+    world = WorldSpec(n_min_m=-120, n_max_m=120, e_min_m=-160, e_max_m=160, roads=(Road(road),), n_buildings=6,
+                      n_tree_clusters=4)
+    return Scenario("crossing", 3, 150, 25.0, world, cars, flight)
+
+
+def test_two_look_alike_cars_crossing_keep_their_ids() -> None:
+    rows, gt = _fly(_crossing())
+    for vid in (1, 2):
+        ids = []
+        for k in np.unique(gt[gt[:, 1] == vid, 0]).astype(int):
+            g = gt[(gt[:, 0] == k) & (gt[:, 1] == vid)][0]
+            r = rows[rows[:, 0] == k]
+            if len(r):
+                iou = iou_matrix(g[None, 2:6], r[:, 2:6])[0]
+                if iou.max() >= 0.3:
+                    ids.append(int(r[int(np.argmax(iou)), 1]))
+        n_seen = int((gt[:, 1] == vid).sum())
+        assert len(ids) >= 0.8 * n_seen, f"vehicle {vid} covered in only {len(ids)}/{n_seen} frames"
+        assert len(set(ids)) == 1, f"vehicle {vid} changed ID while crossing: {sorted(set(ids))}"
