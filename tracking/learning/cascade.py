@@ -68,14 +68,25 @@ class CascadeResult:
     nn_ok: np.ndarray
 
 
+_NO_WINDOWS = np.zeros((0, 4), np.int32)
+_NO_INDEX = np.zeros(0, np.intp)
+
+
 @dataclass(frozen=True, slots=True)
 class LearnReport:
-    """Samples one ``learn`` call actually added (bootstrapping skips the ones already right)."""
+    """Samples one ``learn`` call actually added (bootstrapping skips the ones already right),
+    and the experts' raw decisions for measuring them (paper Table 1): the region's
+    ``windows_xywh_px``, which the ferns called positive, and the indices the P-expert
+    labelled positive (before bootstrapping) and the N-expert labelled negative."""
 
     fern_positives: int
     fern_negatives: int
     nn_positives: int
     nn_negatives: int
+    windows_xywh_px: np.ndarray = dataclasses.field(default_factory=lambda: _NO_WINDOWS)
+    classified_positive: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0, bool))
+    p_labelled: np.ndarray = dataclasses.field(default_factory=lambda: _NO_INDEX)
+    n_labelled: np.ndarray = dataclasses.field(default_factory=lambda: _NO_INDEX)
 
 
 def snap_box(xywh_px: np.ndarray, image_wh_px: tuple[int, int]) -> np.ndarray | None:
@@ -318,8 +329,8 @@ class TargetModel:
         proba = self.ferns.proba_windows(pf, w)
         thr, margin = cfg.ferns.threshold, cfg.ferns.update_margin
         iou = iou_with(w, pos)
-        p_idx = p_from_iou(iou, ec.p_iou, ec.max_positives)
-        p_idx = p_idx[proba[p_idx] < thr + margin]
+        p_labelled = p_from_iou(iou, ec.p_iou, ec.max_positives)
+        p_idx = p_labelled[proba[p_labelled] < thr + margin]
         n_idx = n_from_iou(iou, proba > thr, ec.n_iou)
         n_nn = n_idx[np.argsort(-proba[n_idx], kind="stable")[:ec.max_nn_negatives]]
         near = near_other_windows(w, ob, ec.p_iou, ec.max_positives)
@@ -339,4 +350,5 @@ class TargetModel:
         npch = np.concatenate([self._patches(pf, w[n_nn])] + o_patches)
         npch = npch[self._nn_worth(npch, positive=False)]
         self.nn.partial_fit(np.concatenate([pp, npch]), np.r_[np.ones(len(pp), int), np.zeros(len(npch), int)])
-        return LearnReport(len(p_idx), int(sum(len(c) for c in codes[1:])), len(pp), len(npch))
+        return LearnReport(len(p_idx), int(sum(len(c) for c in codes[1:])), len(pp), len(npch),
+                           w, proba > thr, p_labelled, n_idx)
