@@ -81,7 +81,10 @@ def test_learn_updates_last_box_and_is_deterministic(world):
     a, b = birth(bg, tgt, seed=3), birth(bg, tgt, seed=3)
     frame = paste(bg, (tgt, (104, 102)))
     ra, rb = a.learn(frame, box(tgt, (104, 102))), b.learn(frame, box(tgt, (104, 102)))
-    assert ra == rb
+    assert (ra.fern_positives, ra.fern_negatives, ra.nn_positives, ra.nn_negatives) == \
+        (rb.fern_positives, rb.fern_negatives, rb.nn_positives, rb.nn_negatives)
+    for name in ("windows_xywh_px", "classified_positive", "p_labelled", "n_labelled"):
+        np.testing.assert_array_equal(getattr(ra, name), getattr(rb, name))
     np.testing.assert_array_equal(a.last_xywh_px, box(tgt, (104, 102)))
     np.testing.assert_array_equal(a.ferns.posterior_, b.ferns.posterior_)
     np.testing.assert_array_equal(a.nn.positives_.data, b.nn.positives_.data)

@@ -72,7 +72,7 @@ _NO_WINDOWS = np.zeros((0, 4), np.int32)
 _NO_INDEX = np.zeros(0, np.intp)
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(frozen=True, slots=True, eq=False)  # arrays: compare fields explicitly
 class LearnReport:
     """Samples one ``learn`` call actually added (bootstrapping skips the ones already right),
     and the experts' raw decisions for measuring them (paper Table 1): the region's
