@@ -66,7 +66,7 @@ def test_object_loser_is_suppressed_not_born() -> None:
 
 
 def test_lone_split_or_merge_is_a_resize_unless_disabled() -> None:
-    shrunk, grown = [(5, 5, 10, 10)], [(-5, -5, 30, 30)]
+    shrunk, grown = [(3, 3, 14, 14)], [(-5, -5, 30, 30)]  # areas 0.49 and 2.25 x the track's
     for det, flag in ((shrunk, Flag.SPLIT), (grown, Flag.MERGE)):
         a = run(det, [(0, 0, 20, 20)])
         assert a.flags.tolist() == [[flag]]
@@ -74,6 +74,14 @@ def test_lone_split_or_merge_is_a_resize_unless_disabled() -> None:
         paper = run(det, [(0, 0, 20, 20)], AssociationConfig(lone_as_resize=False))
         assert paper.track_action.tolist() == [TrackAction(int(flag) + 1)]  # SPLIT or MERGE action
         assert paper.new_dets.size == 0
+
+
+def test_a_blob_much_larger_than_the_track_is_a_merge_not_a_resize() -> None:
+    two_cars = [(-2, -2, 60, 24)]  # the track's car and its neighbour in one blob: 3.6 x the area
+    a = run(two_cars, [(0, 0, 20, 20)])
+    assert a.flags.tolist() == [[Flag.MERGE]] and a.track_action.tolist() == [TrackAction.MERGE]
+    b = run(two_cars, [(0, 0, 20, 20)], AssociationConfig(resize_max_area_ratio=float("inf")))
+    assert b.track_action.tolist() == [TrackAction.RESIZE]
 
 
 def test_weak_overlap_is_na_and_optionally_blocks_birth() -> None:

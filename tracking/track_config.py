@@ -30,6 +30,10 @@ class AssociationConfig:
     # A lone Split or Merge pair (nothing else claims either box) corrects the track as a size
     # change: keeps targets whose blob grows or shrinks; False is Algorithm 1 (predict only).
     lone_as_resize: bool = True
+    # ... but only while the areas differ by at most this factor: a blob three times the
+    # track's is two cars merged (convoys passing in adjacent lanes), not one that grew; the
+    # track then coasts and searches as for any Merge. inf: any size change is a resize.
+    resize_max_area_ratio: float = 2.5
     # Weak overlaps (both ratios < TH, boxes touching) block births: avoids duplicating a
     # mislocalised track, but a new car passing close to a track is born later. False = paper.
     weak_blocks_birth: bool = False
@@ -40,6 +44,9 @@ class AssociationConfig:
 
     def __post_init__(self) -> None:
         _require(self, "overlap_th", _finite(self.overlap_th) and 0 < self.overlap_th < 1, "in (0, 1)")
+        _require(self, "resize_max_area_ratio", isinstance(self.resize_max_area_ratio, (int, float))
+                 and not isinstance(self.resize_max_area_ratio, bool) and self.resize_max_area_ratio >= 1,
+                 "a number >= 1 (inf: no limit)")
         _require(self, "near_gate", _finite(self.near_gate) and self.near_gate >= 0, "a finite number >= 0")
 
 

@@ -120,6 +120,9 @@ class TargetModel:
         self.nn = nn  # holds the injected rng for its reservoir
         self.min_var = float(min_var)
         self.last_xywh_px: np.ndarray | None = np.asarray(last_xywh_px, float)  # previous frame's box
+        # Size of the last box learnt from (birth or an Object detection): searches scan around
+        # it, so a run of searches cannot walk the size away from what a detection last saw.
+        self.learnt_wh_px = np.asarray(last_xywh_px, float)[2:].copy()
         self._scan_phase = 0  # next chunk of a multi-frame full scan
 
     # ------------------------------------------------------------------ helpers
@@ -306,6 +309,7 @@ class TargetModel:
         if pos is None:
             return LearnReport(0, 0, 0, 0)
         self.last_xywh_px = np.asarray(positive_xywh_px, float).reshape(4)
+        self.learnt_wh_px = self.last_xywh_px[2:].copy()
         gw, gh = self.grid.base_wh_px
         if abs(np.log((pos[2] / pos[3]) / (gw / gh))) > np.log(cfg.scanner.regrid_aspect):
             grid = build_grid((pos[2], pos[3]), self.image_wh_px, cfg.scanner)

@@ -296,8 +296,10 @@ class ReacquireConfig:
     # per-frame cost at ~max_full_windows x this; more re-captures sooner.
     scans_per_frame: int = 1
     # A new motion detection is compared with the lost targets before it gets a new ID: the
-    # cheap NN similarity of its box picks at most this many candidates for a local cascade.
-    claim_candidates: int = 2
+    # nearest this many (to where each would be now) are checked, if similar enough, with a
+    # local cascade. 1: only the nearest may claim it, which keeps look-alikes from swapping
+    # IDs (a tentative track is offered again next frame).
+    claim_candidates: int = 1
     # Relative NN similarity of the detection's box needed to become a candidate at all.
     claim_min_similarity: float = 0.5
     # A full-frame hit on a window a live track already overlaps by this IoU is that track,

@@ -5,8 +5,8 @@
 1. ``search(grey, prev_grey)`` gives the tracker its ``SearchFn`` (cascade near the Kalman
    prediction, else median flow) for confirmed tracks the association did not correct;
 2. ``claim(grey)`` gives it a ``ClaimFn``: before a detection gets a new ID it is compared
-   with the lost targets (cheap NN similarity of its box picks candidates, a local cascade
-   around it decides), so a returning target keeps its old ID;
+   with the lost targets (the nearest to where each would be now, if its box is similar
+   enough; a local cascade around it decides), so a returning target keeps its old ID;
 3. ``update(grey, tracks, removed, t_ns)`` learns: a model is born when a track is first
    confirmed on a detection, every "Object" frame teaches it (P-expert: the associated
    detection; N-expert: the windows it wrongly accepts; the other live targets' boxes), and
@@ -69,6 +69,14 @@ class LostTarget:
             self.moved_px = homography_jacobian(h, c) @ self.moved_px
         self.moved_px = self.moved_px + self.velocity_px_s * dt_s
 
+    def distance_boxes(self, box_xywh_px: np.ndarray) -> float:
+        """Centre distance of ``box_xywh_px`` from where the target would be had it kept its
+        last velocity, in box lengths: what tells identical cars of a convoy apart."""
+        b = np.asarray(box_xywh_px, float).reshape(4)
+        size = max(float(np.max(self.xywh_px[2:])), float(np.max(b[2:])), 1.0)
+        c = self.xywh_px[:2] + self.xywh_px[2:] / 2 + self.moved_px
+        return float(np.linalg.norm((b[:2] + b[2:] / 2) - c) / size)
+
     def reachable(self, box_xywh_px: np.ndarray, config: ReacquireConfig) -> bool:
         """Could the target have moved from where it was lost to ``box_xywh_px`` by now? The
         distance counts from the nearer of its carried box and that box moved on at its last
@@ -118,14 +126,17 @@ class ModelPool:
         def claim(det_xywh_px: np.ndarray) -> int | None:
             if not self.lost or rc.claim_candidates == 0:
                 return None
-            scored = sorted((-lt.model.similarity(grey, det_xywh_px), tid) for tid, lt in self.lost.items()
-                            if lt.reachable(det_xywh_px, rc))
-            for neg_sim, tid in scored[:rc.claim_candidates]:
-                if -neg_sim < rc.claim_min_similarity:
-                    break
+            # Look-alikes are told apart by where they should be: the nearest plausible lost
+            # target (similar enough, within reach) is tried first.
+            near = sorted((lt.distance_boxes(det_xywh_px), tid) for tid, lt in self.lost.items()
+                          if lt.reachable(det_xywh_px, rc))
+            for _, tid in near[:rc.claim_candidates]:
                 model = self.lost[tid].model
+                sim = model.similarity(grey, det_xywh_px)
+                if sim < rc.claim_min_similarity:
+                    continue
                 found = model.detect(grey, np.asarray(det_xywh_px, float)).box_xywh_px
-                if found is not None or -neg_sim >= nn_thr:
+                if found is not None or sim >= nn_thr:
                     self._revive(tid, det_xywh_px)
                     return tid
             return None
@@ -187,9 +198,19 @@ class ModelPool:
         found = []
         for tid in chosen:
             lt = self.lost[tid]
-            box = lt.model.detect(pf, None).box_xywh_px
-            if box is None or not lt.reachable(box, rc) or (len(live) and float(iou_with(live, box).max()) >= rc.live_iou):
+            res = lt.model.detect(pf, None)
+            if res.box_xywh_px is None:
                 continue
+            # Of the windows the cascade accepted, the one nearest to where the target should be
+            # (not the most similar: among look-alikes that is any of them), off the live tracks.
+            cand = res.windows.xywh_px[res.nn_ok].astype(float)
+            ok = [i for i, b in enumerate(cand) if lt.reachable(b, rc)
+                  and not (len(live) and float(iou_with(live, b).max()) >= rc.live_iou)]
+            if not ok:
+                continue
+            best = min(ok, key=lambda i: (lt.distance_boxes(cand[i]), i))
+            near = iou_with(cand, cand[best]) >= lt.model.config.nn.merge_iou  # as detect averages
+            box = cand[near].mean(axis=0)
             self._revive(tid, box)
             found.append((tid, box))
             live = np.vstack([live, box])

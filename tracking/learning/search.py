@@ -1,7 +1,8 @@
 """Adapters from per-target models to ``tracking.tracker``'s ``SearchFn`` seam, and re-capture.
 
 ``search_fn(models, grey, prev_grey)`` builds the callable the tracker hands every confirmed
-track the association did not correct: the cascade near the Kalman prediction, else median
+track the association did not correct: the cascade near the Kalman prediction (at the size
+the model last learnt, so searches cannot walk the box size away), else median
 flow from the model's last box (vetted by NN similarity), else None. It records the outcome
 as the model's ``last_xywh_px`` (the prediction when nothing was found), which is where next
 frame's median flow starts. It never learns: only association "Object" decisions do.
@@ -28,7 +29,9 @@ def locate(model: TargetModel, grey: np.ndarray, prev_grey: np.ndarray | None,
     Updates ``model.last_xywh_px`` (to the box found, else the prediction).
     """
     pred = np.asarray(predicted_xywh_px, float).reshape(4)
-    box, how = model.detect(grey, pred).box_xywh_px, "cascade"
+    centre = pred[:2] + pred[2:] / 2
+    at = np.concatenate([centre - model.learnt_wh_px / 2, model.learnt_wh_px])  # the learnt size
+    box, how = model.detect(grey, at).box_xywh_px, "cascade"
     if box is None and prev_grey is not None and model.last_xywh_px is not None:
         fc = model.config.flow
         moved = median_flow(prev_grey, grey, model.last_xywh_px, fc)
