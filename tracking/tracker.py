@@ -145,6 +145,12 @@ def _drop_duplicates(entries: list[_Entry], containment: float) -> tuple[list[_E
     return [e for i, e in enumerate(entries) if i not in gone], [e for i, e in enumerate(entries) if i in gone]
 
 
+def _unlike(a_xywh_px: np.ndarray, b_xywh_px: np.ndarray, max_area_ratio: float) -> bool:
+    """Areas differ by more than ``max_area_ratio`` (either way)."""
+    a, b = float(a_xywh_px[2] * a_xywh_px[3]), float(b_xywh_px[2] * b_xywh_px[3])
+    return max(a, b) > max_area_ratio * max(min(a, b), 1e-9)
+
+
 def _detected(e: _Entry) -> bool:
     return e.measured is not None and not e.searched
 
@@ -184,10 +190,12 @@ class Tracker:
         for e, act, j in zip(self._entries, assoc.track_action, assoc.track_det):
             e.action, e.searched = TrackAction(act), False
             box = det[j] if e.action in _MEASURING else None
-            # A fragment or a near (non-overlapping) detection may be a part of the target or a
-            # neighbour: the search (the cascade knows the target's look) goes first and the
-            # detection is the fallback. An Object or a lone resized blob is the target's own.
-            if (box is None or e.action in (TrackAction.SPLIT, TrackAction.NEAR)) and search is not None \
+            # A fragment (Split, or a near detection far smaller or larger than the track) may
+            # be a part of the target or a neighbour: the search (the cascade knows the target's
+            # look) goes first and the detection is the fallback. An Object, a lone resized blob
+            # or a near detection of the track's size is taken as the target's own.
+            if (box is None or e.action is TrackAction.SPLIT or (e.action is TrackAction.NEAR and _unlike(
+                    box, e.filt.xywh_px, cfg.association.resize_max_area_ratio))) and search is not None \
                     and e.state is not TrackState.TENTATIVE:
                 found = search(e.view(win))
                 if found is not None:
