@@ -60,7 +60,7 @@ from companion.mavlink import (
     TrackPointCommand,
     TrackRectangleCommand,
 )
-from companion.sources import Source, SourceError, SourceInfo, open_source
+from companion.sources import LiveConfig, Source, SourceError, SourceInfo, open_source
 from companion.telemetry import PriorStatus, TelemetryBuffer, TelemetryBufferConfig, Why, prior_between
 from tracking.geometry import CameraPose, apply_homography, intersection_area, ned_from_geodetic, rot_z
 from tracking.pipeline import Pipeline, PipelineConfig, StepResult
@@ -117,6 +117,7 @@ class AppConfig:
     lock onto a different vehicle that drove in. ``target_height_m``: the height above ground a
     box centre is projected to (half a car). ``progress_interval_s`` 0 turns the progress line
     off; otherwise at least 1 s. ``sim_loop`` must match the simulated vehicle's ``loop``.
+    ``live``: timeouts and reconnection of v4l2/rtsp sources.
     """
 
     source: str
@@ -136,6 +137,7 @@ class AppConfig:
     velocity_window_s: float = 1.0
     progress_interval_s: float = 1.0
     sim_loop: bool = True
+    live: LiveConfig = field(default_factory=LiveConfig)
 
     def __post_init__(self) -> None:
         o = "AppConfig"
@@ -511,6 +513,8 @@ class AppStats:
     telemetry_rejected: dict[str, int]
     messages_in: int
     messages_out: int
+    source_state: str = "-"  # live sources: "live" or "LOST", with reconnects once lost
+    source_reconnects: int = 0
 
 
 @dataclass(frozen=True, slots=True)
@@ -591,11 +595,13 @@ class App:
             cam = self.camera
             ls = cam.link_stats() if cam is not None else ()
             link = cam.autopilot().state.value if cam is not None else "off"
+            src_status = self._source.status() if self._source is not None and self._source.status is not None else None
             return AppStats(
                 now - self._t0_s, n_in, self._n_done, dropped, (self._n_done - n_prev) / max(now - t_prev, 1e-9),
                 self._vision_errors, self._last_error, self._n_commands, self._n_confirmed, len(self._track_ids), self._target_id, self._target_state,
                 dict(self._prior_counts), self._last_prior, link, self._buffer.stats().rejected,
                 sum(s.messages_in for s in ls), sum(s.messages_out for s in ls),
+                src_status.describe() if src_status is not None else "-", src_status.reconnects if src_status is not None else 0,
             )
 
     @property
@@ -628,7 +634,7 @@ class App:
                                                  loop=cfg.sim_loop, stale_s=cfg.telemetry.timeout_s, resize=cfg.resize)
             src: Source = Source(self.sim_camera.info, iter(self.sim_camera))
         else:
-            src = self._injected_source or open_source(cfg.source, cfg.resize)
+            src = self._injected_source or open_source(cfg.source, cfg.resize, cfg.live)
         self._source = src
         info = src.info
         self.source_info = info
@@ -671,9 +677,11 @@ class App:
 
     def _close(self) -> None:
         self._stop.set()
+        src = self._source
+        if src is not None and src.status is not None:
+            src.close()  # a live source: wakes the capture thread from a read or a reconnect backoff
         if self._capture is not None:
             self._capture.join(5.0)
-        src = self._source
         if src is not None:
             try:
                 src.close()
@@ -733,7 +741,8 @@ class App:
             self._close()
         s = self.stats()
         errs = f", {s.vision_errors} vision errors (last: {s.last_error})" if s.vision_errors else ""
-        print(f"companion: {s.frames_processed} frames processed, {s.frames_dropped} dropped in {s.elapsed_s:.1f} s; "
+        recon = f", source reconnected {s.source_reconnects} times" if s.source_reconnects else ""
+        print(f"companion: {s.frames_processed} frames processed, {s.frames_dropped} dropped in {s.elapsed_s:.1f} s{recon}; "
               f"{s.track_ids} confirmed track IDs{errs}", file=self._out, flush=True)
         return EXIT_INTERRUPTED if self._interrupted else code
 
@@ -853,7 +862,8 @@ class App:
             self._progress_at = (now, self._n_done)
         target = f"#{s.target_id} {s.target_state.value}" if s.target_id is not None else "none"
         errs = f" | errors {s.vision_errors}" if s.vision_errors else ""
-        print(f"companion {s.elapsed_s:6.1f} s | {s.fps:5.1f} fps | frames {s.frames_processed} dropped {s.frames_dropped} | "
+        source = f" | source {s.source_state}" if s.source_state != "-" else ""
+        print(f"companion {s.elapsed_s:6.1f} s | {s.fps:5.1f} fps | frames {s.frames_processed} dropped {s.frames_dropped}{source} | "
               f"tracks {s.tracks_confirmed} | target {target} | autopilot {s.link_state} | prior {s.last_prior}{errs}",
               file=self._out, flush=True)
 

@@ -1,9 +1,11 @@
-"""Frame sources opened by URI: ``file:PATH``, ``images:DIR`` or ``images:DIR/%06d.jpg``, ``sim:SCENARIO``.
+"""Frame sources opened by URI: ``file:PATH``, ``images:DIR`` or ``images:DIR/%06d.jpg``, ``sim:SCENARIO``,
+and the live ``v4l2:/dev/videoN[?size=WxH&fps=N&fourcc=MJPG]`` (or a bare ``/dev/videoN``) and ``rtsp://...``.
 
 Every source yields :class:`tracking.types.Frame` values in source order with a capture time
 (``t_ns``, the source's own monotonic clock: container timestamps for video, index / fps for
 image sequences and the simulation). Offline sources deliver every frame; the end of the
-input ends the iteration cleanly. An unknown or unopenable source raises :class:`SourceError`
+input ends the iteration cleanly. Live sources (:mod:`companion.sources.live`) are timed on
+``time.monotonic_ns``, never end by themselves and reconnect when lost. An unknown or unopenable source raises :class:`SourceError`
 with the URI and the reason: never a silent fallback.
 """
 
@@ -14,7 +16,7 @@ import os
 import re
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Iterator
+from typing import Callable, Iterator
 from urllib.parse import parse_qs
 
 import cv2
@@ -22,7 +24,9 @@ import numpy as np
 
 from tracking.types import Frame
 
-__all__ = ["SourceError", "SourceInfo", "Source", "open_source", "parse_resize"]
+from companion.sources.live import LiveCapture, LiveConfig, LiveStatus, open_rtsp, open_v4l2, parse_v4l2
+
+__all__ = ["SourceError", "SourceInfo", "Source", "LiveConfig", "LiveStatus", "open_source", "parse_resize"]
 
 _IMAGE_EXT = (".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".pgm", ".ppm")
 
@@ -58,12 +62,17 @@ def parse_resize(text: str | None) -> tuple[int, int] | None:
 
 
 class Source:
-    """An iterable of Frames with :attr:`info`; use as a context manager to release it."""
+    """An iterable of Frames with :attr:`info`; use as a context manager to release it.
 
-    def __init__(self, info: SourceInfo, frames: Iterator[Frame], close=lambda: None) -> None:
+    ``status`` (live sources) reports connection health; ``close`` may be called from another
+    thread than the one iterating (it then stops the iteration).
+    """
+
+    def __init__(self, info: SourceInfo, frames: Iterator[Frame], close=lambda: None, status: Callable[[], LiveStatus] | None = None) -> None:
         self.info = info
         self._frames = frames
         self._close = close
+        self.status = status
 
     def __iter__(self) -> Iterator[Frame]:
         return self._frames
@@ -195,12 +204,45 @@ def _open_sim(uri: str, body: str, size: tuple[int, int] | None) -> Source:
     return Source(SourceInfo(uri, "sim", sc.fps, sc.n_frames, out_size), frames())
 
 
-def open_source(uri: str, resize: tuple[int, int] | None = None) -> Source:
+def _open_live(uri: str, kind: str, opener, live: LiveConfig, size: tuple[int, int] | None, fps_hint: float | None) -> Source:
+    try:
+        cap = opener()
+    except ValueError as e:
+        raise SourceError(uri, str(e)) from None
+    w, h = int(cap.get(cv2.CAP_PROP_FRAME_WIDTH)), int(cap.get(cv2.CAP_PROP_FRAME_HEIGHT))
+    fps = cap.get(cv2.CAP_PROP_FPS)
+    fps = fps if np.isfinite(fps) and 0 < fps < 1000 else (fps_hint or 25.0)
+    capture = LiveCapture(opener, live, first=cap, postprocess=lambda im: _resized(im, size))
+    return Source(SourceInfo(uri, kind, float(fps), None, size or (w, h)), iter(capture), capture.close, capture.status)
+
+
+def _open_v4l2(uri: str, body: str, size: tuple[int, int] | None, live: LiveConfig) -> Source:
+    dev, params = _query(uri, body, {"size", "fps", "fourcc"})
+    try:
+        spec = parse_v4l2(uri, dev, params)
+    except ValueError as e:
+        raise SourceError(uri, str(e)) from None
+    return _open_live(uri, "v4l2", lambda: open_v4l2(spec), live, size, spec.fps)
+
+
+def _open_rtsp(uri: str, size: tuple[int, int] | None, live: LiveConfig) -> Source:
+    if not re.fullmatch(r"rtsps?://[^/\s?#]+(/\S*)?", uri):
+        raise SourceError(uri, "expected rtsp://HOST[:PORT]/PATH")
+    return _open_live(uri, "rtsp", lambda: open_rtsp(uri, live), live, size, None)
+
+
+def open_source(uri: str, resize: tuple[int, int] | None = None, live: LiveConfig = LiveConfig()) -> Source:
     """Open a source by URI; raises SourceError naming the URI and the reason."""
+    if uri.startswith("/dev/"):
+        return _open_v4l2(uri, uri, resize, live)
+    if uri.startswith(("rtsp://", "rtsps://")):
+        return _open_rtsp(uri, resize, live)
     scheme, sep, body = uri.partition(":")
     if not sep or not body:
-        raise SourceError(uri, "expected SCHEME:WHAT, e.g. file:video.mp4, images:DIR, sim:pan-convoy")
+        raise SourceError(uri, "expected SCHEME:WHAT, e.g. file:video.mp4, images:DIR, sim:pan-convoy, v4l2:/dev/video0, rtsp://HOST/PATH")
+    if scheme == "v4l2":
+        return _open_v4l2(uri, body, resize, live)
     openers = {"file": _open_file, "images": _open_images, "sim": _open_sim}
     if scheme not in openers:
-        raise SourceError(uri, f"unknown scheme {scheme!r}; supported: {', '.join(openers)}")
+        raise SourceError(uri, f"unknown scheme {scheme!r}; supported: {', '.join(openers)}, v4l2, rtsp")
     return openers[scheme](uri, os.path.expanduser(body) if scheme != "sim" else body, resize)
