@@ -73,6 +73,7 @@ __all__ = [
     "EXIT_USAGE",
     "EXIT_INTERRUPTED",
     "SelectionPolicy",
+    "RunMode",
     "AppConfig",
     "AppStats",
     "FrameReport",
@@ -101,6 +102,14 @@ class SelectionPolicy(str, Enum):
     LARGEST = "largest"  # the confirmed track with the largest box
 
 
+class RunMode(str, Enum):
+    """How frames are taken: ``auto`` is real time with MAVLink or a live source, else offline."""
+
+    AUTO = "auto"
+    REALTIME = "realtime"  # frames at their own pace on a capture thread, the newest wins (files are replayed at their fps)
+    OFFLINE = "offline"  # every frame, as fast as processing goes (not for live sources)
+
+
 def _finite(v: object) -> bool:
     return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
 
@@ -117,7 +126,8 @@ class AppConfig:
     lock onto a different vehicle that drove in. ``target_height_m``: the height above ground a
     box centre is projected to (half a car). ``progress_interval_s`` 0 turns the progress line
     off; otherwise at least 1 s. ``sim_loop`` must match the simulated vehicle's ``loop``.
-    ``live``: timeouts and reconnection of v4l2/rtsp sources.
+    ``live``: timeouts and reconnection of v4l2/rtsp sources. ``mode``: see :class:`RunMode`;
+    ``offline`` with MAVLink renders a ``sim:`` source from its script, not from telemetry.
     """
 
     source: str
@@ -138,6 +148,7 @@ class AppConfig:
     progress_interval_s: float = 1.0
     sim_loop: bool = True
     live: LiveConfig = field(default_factory=LiveConfig)
+    mode: RunMode = RunMode.AUTO
 
     def __post_init__(self) -> None:
         o = "AppConfig"
@@ -153,6 +164,10 @@ class AppConfig:
             object.__setattr__(self, "selection", SelectionPolicy(self.selection))
         except ValueError:
             raise ValueError(f"{o}.selection must be one of {', '.join(p.value for p in SelectionPolicy)}, got {self.selection!r}") from None
+        try:
+            object.__setattr__(self, "mode", RunMode(self.mode))
+        except ValueError:
+            raise ValueError(f"{o}.mode must be one of {', '.join(m.value for m in RunMode)}, got {self.mode!r}") from None
         for name, lo, hi in (("hfov_deg", 1.0, 170.0), ("designation_timeout_s", 0.0, 600.0), ("reacquire_margin", 0.0, 5.0),
                              ("target_height_m", 0.0, 100.0), ("velocity_window_s", 0.1, 60.0)):
             v = getattr(self, name)
@@ -488,6 +503,19 @@ class TelemetrySimCamera:
             due = max(due + period, self._clock() - period)
 
 
+def _paced(frames: Iterator[Frame], clock: Callable[[], float], stop: threading.Event) -> Iterator[Frame]:
+    """An offline source replayed in real time: each frame released at its own offset from the
+    first and stamped with our clock at release, as a camera would deliver it."""
+    t0_s: float | None = None
+    for f in frames:
+        if t0_s is None:
+            t0_s = clock() - f.t_ns / 1e9
+        wait = t0_s + f.t_ns / 1e9 - clock()
+        if wait > 0 and stop.wait(wait):
+            return
+        yield Frame(f.index, int(round(clock() * 1e9)), f.image_bgr)
+
+
 # --------------------------------------------------------------------------- the app
 
 
@@ -622,7 +650,7 @@ class App:
         """Open the source and the link; returns the offline frame iterator (None when live)."""
         cfg = self.config
         is_sim = cfg.source.startswith("sim:") and self._injected_source is None
-        live_sim = is_sim and bool(cfg.mavlink)
+        live_sim = is_sim and bool(cfg.mavlink) and cfg.mode is not RunMode.OFFLINE
         if is_sim and self._scenario is None:
             from sitl.scenarios import build
 
@@ -648,8 +676,11 @@ class App:
         if (cam.width_px, cam.height_px) != info.size_px:
             cam = cam.scaled(*info.size_px)
         self.camera_model = cam
-        live = info.kind == "sim-telemetry" or info.kind in _LIVE_KINDS
-        self._local_clock = info.kind == "sim-telemetry" or (info.kind in _LIVE_KINDS and self._clock is time.monotonic)
+        if cfg.mode is RunMode.OFFLINE and info.kind in _LIVE_KINDS:
+            raise SourceError(cfg.source, "a live source runs in real time; drop --offline")
+        paced = cfg.mode is RunMode.REALTIME and info.kind != "sim-telemetry" and info.kind not in _LIVE_KINDS
+        live = info.kind == "sim-telemetry" or info.kind in _LIVE_KINDS or paced
+        self._local_clock = info.kind == "sim-telemetry" or paced or (info.kind in _LIVE_KINDS and self._clock is time.monotonic)
         if cfg.mavlink:
             link = dataclasses.replace(cfg.link, resolution_h_px=info.size_px[0], resolution_v_px=info.size_px[1])
             self.camera = MavlinkCamera(link, list(cfg.mavlink), on_command=self._on_command, on_telemetry=self._on_telemetry, clock=self._clock)
@@ -657,15 +688,16 @@ class App:
         if not live:
             return iter(src)
         self._slot = LatestFrame()
-        self._capture = threading.Thread(target=self._capture_loop, args=(src,), name="capture", daemon=True)
+        frames_live = _paced(iter(src), self._clock, self._stop) if paced else iter(src)
+        self._capture = threading.Thread(target=self._capture_loop, args=(frames_live,), name="capture", daemon=True)
         self._capture.start()
         return None
 
-    def _capture_loop(self, src: Source) -> None:
+    def _capture_loop(self, frames: Iterator[Frame]) -> None:
         slot = self._slot
         assert slot is not None
         try:
-            for frame in src:
+            for frame in frames:
                 slot.put(frame)
                 if self._stop.is_set():
                     break

@@ -57,8 +57,15 @@ def _build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--source",
         default=None,
-        help="where frames come from: file:VIDEO, images:DIR or images:DIR/%%06d.jpg[?fps=N], sim:SCENARIO[?seed=N] "
-        "(default: the built-in simulated flight, sim:pan-convoy)",
+        help="where frames come from: file:VIDEO, images:DIR or images:DIR/%%06d.jpg[?fps=N], sim:SCENARIO[?seed=N], "
+        "a camera v4l2:/dev/videoN[?size=WxH&fps=N&fourcc=MJPG] (or just /dev/videoN), or a stream rtsp://HOST[:PORT]/PATH; "
+        "live sources reconnect when lost (default: the built-in simulated flight, sim:pan-convoy)",
+    )
+    p.add_argument(
+        "--config", type=Path, default=None, metavar="FILE.toml",
+        help="read settings from a TOML file: top-level keys and tables mirror the app's config (source, mavlink, "
+        "[link], [camera], [telemetry], [live], [pipeline.motion], ...; see docs/companion.example.toml); "
+        "options given on the command line override the file",
     )
     p.add_argument("--max-frames", type=_positive_int, default=None, metavar="N", help="stop after N frames")
     p.add_argument(
@@ -71,6 +78,17 @@ def _build_parser() -> argparse.ArgumentParser:
         help="with no --source: render the simulated flight frame by frame without MAVLink (the scripted pose)",
     )
     p.add_argument("--resize", default=None, metavar="WxH", help="resize every frame to W x H pixels (e.g. 640x480) before tracking")
+    timing = p.add_mutually_exclusive_group()
+    timing.add_argument(
+        "--realtime", dest="mode", action="store_const", const="realtime",
+        help="take frames at their own pace on a capture thread and process the newest, dropping (and counting) those "
+        "not processed in time; files are replayed at their frame rate. Default with --mavlink or a live source",
+    )
+    timing.add_argument(
+        "--offline", dest="mode", action="store_const", const="offline",
+        help="process every frame as fast as possible (files, image sequences, sim:; not for live sources). "
+        "Default otherwise; with --mavlink a sim: source then follows its script instead of the telemetry",
+    )
     p.add_argument(
         "--tracks-out", type=Path, default=None, metavar="FILE",
         help="write confirmed tracks as MOTChallenge CSV (frame,id,x,y,w,h,conf,-1,-1,-1; frame 1-based in source order)",
@@ -127,12 +145,12 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
     try:
         resize = parse_resize(args.resize)
-        if args.mavlink:
-            from companion.app import AppConfig, run_app
-
-            cfg = AppConfig(source=args.source or "sim:pan-convoy", mavlink=tuple(args.mavlink), resize=resize, max_frames=args.max_frames)
-            return run_app(cfg)
-        if args.source is None and not args.offline_demo and args.tracks_out is None and resize is None:
+        live_source = args.source is not None and _is_live(args.source)
+        if args.mode == "offline" and live_source:
+            raise UsageError(f"companion: --offline: {args.source!r} is a live source, which runs in real time")
+        if args.config is not None or args.mavlink or live_source or args.mode == "realtime":
+            return _run_app(args, resize)
+        if args.source is None and not args.offline_demo and args.tracks_out is None and resize is None and args.mode is None:
             from companion.app import run_builtin_demo
 
             n = args.max_frames
@@ -142,6 +160,37 @@ def _cmd_run(args: argparse.Namespace) -> int:
         return run_offline(args.source, resize=resize, max_frames=args.max_frames, tracks_out=args.tracks_out)
     except SourceError as e:
         raise UsageError(f"companion: {e}") from None
+
+
+def _is_live(uri: str) -> bool:
+    return uri.startswith(("/dev/", "v4l2:", "rtsp://", "rtsps://"))
+
+
+def _run_app(args: argparse.Namespace, resize: tuple[int, int] | None) -> int:
+    """The app loop with AppConfig from ``--config`` (if any) and the command line over it."""
+    from companion.app import AppConfig, run_app
+    from companion.config_file import ConfigError, load_config
+
+    given = {"source": args.source, "mavlink": tuple(args.mavlink) or None, "resize": resize, "max_frames": args.max_frames, "mode": args.mode}
+    overrides = {k: v for k, v in given.items() if v is not None}
+    try:
+        if args.config is not None:
+            cfg = load_config(AppConfig, args.config, overrides)
+        else:
+            cfg = AppConfig(**{"source": "sim:pan-convoy", **overrides})
+    except ConfigError as e:
+        raise UsageError(f"companion: {e}") from None
+    if args.tracks_out is None:
+        return run_app(cfg)
+    from logs.mot import MotTrackWriter
+    from tracking.tracker import published
+
+    writer = MotTrackWriter(args.tracks_out)
+    try:
+        return run_app(cfg, observer=lambda r: writer.write_frame(
+            r.frame.index + 1, [(t.id, t.xywh_px, t.confidence) for t in published(r.result.tracks)]))
+    finally:
+        writer.close()
 
 
 def main(argv: list[str] | None = None) -> int:
