@@ -177,6 +177,29 @@ def test_link_state_and_schedule() -> None:
     fired = [t for t in [x * 0.01 for x in range(101)] if s.due("k", 0.1, t)]
     assert len(fired) == 11  # fixed rate, no drift, over 1 s at 10 Hz
     assert not s.due("k", None, 2.0)
+    # fresh data goes early (a full interval after fresh data last went), restarting the schedule
+    f = cam._Schedule()
+    assert f.due("k", 0.1, 0.0, fresh=True)
+    assert not f.due("k", 0.1, 0.04, fresh=True)  # too soon after the last fresh one
+    assert f.due("k", 0.1, 0.12, fresh=True)
+    assert not f.due("k", 0.1, 0.19) and f.due("k", 0.1, 0.225)  # the schedule restarted at 0.12
+    def stream(interval_s: float, new_every_ms: int, phase_ms: int) -> tuple[list[int], list[int]]:
+        """Sends over 1 s (ms) with new data every ``new_every_ms``, flagged fresh until sent, as the camera does."""
+        sched, sent, waits, pending = cam._Schedule(), [], [], None
+        for i in range(1000):
+            if i % new_every_ms == phase_ms:
+                pending = i
+            if sched.due("k", interval_s, i * 0.001, fresh=pending is not None):
+                sent.append(i)
+                if pending is not None:
+                    waits.append(i - pending)
+                pending = None
+        return sent, waits
+
+    sent, waits = stream(0.02, 40, 7)  # 25 fps into a 50 Hz stream: each new status at once
+    assert max(waits) == 0 and len(sent) <= 51, (waits, len(sent))
+    sent, waits = stream(0.1, 40, 0)  # 25 fps into 10 Hz: exactly the requested rate
+    assert len(sent) == 10 and max(waits) < 40
 
 
 def test_signing_keys() -> None:

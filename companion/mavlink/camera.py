@@ -9,7 +9,9 @@ What it does on the wire, and why:
   ones reach the app as typed values, denied ones never do (the ACK's ``result_param2`` and a
   STATUSTEXT name the bad parameter).
 * CAMERA_TRACKING_IMAGE_STATUS, CAMERA_TRACKING_GEO_STATUS and FOLLOW_TARGET stream whatever the
-  app set last, at intervals set by MAV_CMD_SET_MESSAGE_INTERVAL. FOLLOW_TARGET goes out under
+  app set last, at intervals set by MAV_CMD_SET_MESSAGE_INTERVAL. A new IMAGE_STATUS (a new
+  frame's target) goes out at once when half its interval has passed since the last one, so the
+  stream adds little latency while its average rate stays the requested one. FOLLOW_TARGET goes out under
   its own system id because ArduPilot's Follow mode ignores messages from its own system.
 * From the autopilot: ATTITUDE, GLOBAL_POSITION_INT, SYSTEM_TIME (requested with
   SET_MESSAGE_INTERVAL until they arrive at the asked rate), GIMBAL_DEVICE_ATTITUDE_STATUS when
@@ -680,17 +682,29 @@ class _Schedule:
 
     def __init__(self) -> None:
         self._next: dict[object, float] = {}
+        self._last_fresh: dict[object, float] = {}  # when new data last went out
 
     def reset(self, key: object) -> None:
         self._next.pop(key, None)
 
-    def due(self, key: object, interval_s: float | None, now_s: float) -> bool:
+    def due(self, key: object, interval_s: float | None, now_s: float, fresh: bool = False) -> bool:
+        """Whether ``key`` is due now, on a fixed-rate schedule; ``fresh`` (new data) goes early
+        when a full interval has passed since new data last went, and restarts the schedule from
+        now. So new data waits for no slot; new data goes out at most at the requested rate; with
+        new data at least as fast as the stream the rate is the requested one, and it is never
+        above twice that (a repeat of old data just before new data)."""
         if interval_s is None:
             self._next.pop(key, None)
             return False
         nxt = self._next.get(key)
+        if fresh and nxt is not None and now_s < nxt and now_s - self._last_fresh.get(key, -math.inf) >= interval_s:
+            self._last_fresh[key] = now_s
+            self._next[key] = now_s + interval_s
+            return True
         if nxt is not None and now_s < nxt:
             return False
+        if fresh:
+            self._last_fresh[key] = now_s
         self._next[key] = now_s + interval_s if nxt is None or now_s - nxt > interval_s else nxt + interval_s
         return True
 
@@ -742,6 +756,8 @@ class MavlinkCamera:
         ]
         self._lock = threading.Lock()
         self._target: TargetStatus | None = None
+        self._target_fresh = False  # set_target since the last IMAGE_STATUS
+        self._wake = threading.Event()
         self._intervals: dict[int, float | None] = {i: config.default_interval_s(i) for i in STREAMED_IDS}
         self._schedule = _Schedule()
         self._t0_s = clock()
@@ -772,6 +788,7 @@ class MavlinkCamera:
 
     def stop(self) -> None:
         self._stop.set()
+        self._wake.set()
         if self._thread is not None:
             self._thread.join(2.0)
             self._thread = None
@@ -789,6 +806,8 @@ class MavlinkCamera:
         """The target to report from now on (None = idle). Thread-safe."""
         with self._lock:
             self._target = status
+            self._target_fresh = True
+        self._wake.set()  # the tick thread sends it now rather than at its next poll
 
     def link_stats(self) -> tuple[LinkStats, ...]:
         return tuple(link.stats() for link in self._links)
@@ -962,9 +981,11 @@ class MavlinkCamera:
         if self._schedule.due("heartbeat", 1.0 / cfg.heartbeat_hz, now_s):
             self._broadcast(self._heartbeat())
         with self._lock:
-            target = self._target
+            target, fresh = self._target, self._target_fresh
             intervals = dict(self._intervals)
-        if self._schedule.due(ID_IMAGE_STATUS, intervals[ID_IMAGE_STATUS], now_s):
+        if self._schedule.due(ID_IMAGE_STATUS, intervals[ID_IMAGE_STATUS], now_s, fresh=fresh):
+            with self._lock:
+                self._target_fresh = self._target is not target  # a newer one came meanwhile
             self._broadcast(image_status_message(cfg, target, now_s))
         if self._schedule.due(ID_GEO_STATUS, intervals[ID_GEO_STATUS], now_s):
             m = geo_status_message(cfg, target, now_s)
@@ -1026,7 +1047,11 @@ class MavlinkCamera:
         return span > 0 and (len(arrivals) - 1) / span < 0.5 * hz
 
     def _run(self) -> None:
-        while not self._stop.wait(0.005):
+        while not self._stop.is_set():
+            self._wake.wait(0.005)
+            self._wake.clear()
+            if self._stop.is_set():
+                break
             try:
                 self._tick(self._clock())
             except Exception:  # the heartbeat must outlive a bug in one stream
