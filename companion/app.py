@@ -90,7 +90,7 @@ __all__ = [
 log = logging.getLogger(__name__)
 
 EXIT_OK, EXIT_FAILURE, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
-_LIVE_KINDS = frozenset({"v4l2", "rtsp"})  # timed by CLOCK_MONOTONIC, i.e. time.monotonic
+_LIVE_KINDS = frozenset({"v4l2", "rtsp", "live"})  # timed by CLOCK_MONOTONIC, i.e. time.monotonic; "live": any such injected source
 _PUBLISHED = (TrackState.CONFIRMED, TrackState.COASTING)
 
 
@@ -185,12 +185,16 @@ class LatestFrame:
     """A one-frame mailbox between a capture thread and the loop: the newest frame wins.
 
     ``put`` replaces a frame nobody took and counts it in :attr:`dropped`; ``close`` ends the
-    stream (with the error that ended it, if any).
+    stream (with the error that ended it, if any). :attr:`taken_put_s` is when the frame last
+    taken was put (``clock``), i.e. when it reached the loop: the latency benchmark's split.
     """
 
-    def __init__(self) -> None:
+    def __init__(self, clock: Callable[[], float] = time.monotonic) -> None:
         self._cond = threading.Condition()
+        self._clock = clock
         self._frame: Frame | None = None
+        self._put_s = math.nan
+        self.taken_put_s = math.nan
         self._closed = False
         self.error: BaseException | None = None
         self.put_count = 0
@@ -201,6 +205,7 @@ class LatestFrame:
             if self._frame is not None:
                 self.dropped += 1
             self._frame = frame
+            self._put_s = self._clock()
             self.put_count += 1
             self._cond.notify()
 
@@ -210,6 +215,8 @@ class LatestFrame:
             if self._frame is None and not self._closed:
                 self._cond.wait(timeout_s)
             frame, self._frame = self._frame, None
+            if frame is not None:
+                self.taken_put_s = self._put_s
             return frame
 
     def close(self, error: BaseException | None = None) -> None:
@@ -554,6 +561,8 @@ class FrameReport:
     selection: Selection
     status: TargetStatus
     prior: PriorStatus
+    received_s: float = math.nan  # live sources: when the frame reached the loop (our clock)
+    processed_s: float = math.nan  # when its status was handed to the MAVLink camera
 
 
 class App:
@@ -687,7 +696,7 @@ class App:
             self.camera.start()  # EndpointError/OSError: run() reports it and closes the source
         if not live:
             return iter(src)
-        self._slot = LatestFrame()
+        self._slot = LatestFrame(self._clock)
         frames_live = _paced(iter(src), self._clock, self._stop) if paced else iter(src)
         self._capture = threading.Thread(target=self._capture_loop, args=(frames_live,), name="capture", daemon=True)
         self._capture.start()
@@ -754,9 +763,11 @@ class App:
                     if frame is None:
                         break
                     self._n_in += 1
+                    received_s = math.nan
                 else:
                     assert self._slot is not None
                     frame = self._slot.take(0.1)
+                    received_s = self._slot.taken_put_s
                     if frame is None:
                         if self._slot.finished:
                             if self._slot.error is not None:
@@ -765,7 +776,7 @@ class App:
                             break
                         self._progress()
                         continue
-                self._process(frame)
+                self._process(frame, received_s)
                 self._progress()
                 if cfg.max_frames is not None and self._n_done >= cfg.max_frames:
                     break
@@ -800,7 +811,7 @@ class App:
         a = self._buffer.state_at(self._prev_t_s, now_s)
         return prior_between(a, b, cam, self.config.telemetry.prior_confident), b.state
 
-    def _process(self, frame: Frame) -> None:
+    def _process(self, frame: Frame, received_s: float = math.nan) -> None:
         now = self._clock()
         t_s = frame.t_ns / 1e9
         self._size = (frame.image_bgr.shape[1], frame.image_bgr.shape[0])
@@ -819,6 +830,7 @@ class App:
             return
         if self.camera is not None:
             self.camera.set_target(status)
+        processed_s = self._clock()
         confirmed = [t for t in result.tracks if t.state in _PUBLISHED]
         with self._lock:
             self._n_done += 1
@@ -828,7 +840,7 @@ class App:
             self._target_state = sel.state
         if self._observer is not None:
             try:
-                self._observer(FrameReport(frame, result, sel, status, prior))
+                self._observer(FrameReport(frame, result, sel, status, prior, received_s, processed_s))
             except Exception:
                 log.exception("frame observer failed")
 
