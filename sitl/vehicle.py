@@ -2,7 +2,12 @@
 
 It flies a scenario's flight script on its own clock and streams HEARTBEAT (quadrotor,
 ArduPilotMega), ATTITUDE, GLOBAL_POSITION_INT and SYSTEM_TIME per link, at rates a
-MAV_CMD_SET_MESSAGE_INTERVAL on that link changes (as ArduPilot's per-channel streams do). It
+MAV_CMD_SET_MESSAGE_INTERVAL on that link changes (as ArduPilot's per-channel streams do), or
+the legacy REQUEST_DATA_STREAM that MAVProxy and QGC send (ArduPilot's grouping: EXTRA1 holds
+ATTITUDE, POSITION holds GLOBAL_POSITION_INT, EXTRA3 SYSTEM_TIME; ALL every stream).
+When the scenario's camera sits on a stabilised gimbal, a gimbal device (component
+MAV_COMP_ID_GIMBAL) streams GIMBAL_DEVICE_ATTITUDE_STATUS too: the mount's angles with yaw in
+the vehicle frame, roll and pitch relative to the horizon, which is what the simulator renders. It
 answers TIMESYNC requests with its boot clock in nanoseconds and ACKs commands addressed to it.
 
 Between its links it routes like ArduPilot's ``MAVLink_routing``: it learns on which link each
@@ -28,13 +33,32 @@ from companion.mavlink.dialect import EndpointError, Link, LinkStats, MAVLinkMes
 from sitl.flight import FlightScript, body_rates, uav_state
 from tracking.geometry import geodetic_from_ned
 
-__all__ = ["VehicleConfig", "SimVehicle", "route", "is_for", "message_targets", "attitude_message", "global_position_message", "run_vehicle", "main"]
+__all__ = ["VehicleConfig", "SimVehicle", "route", "is_for", "message_targets", "attitude_message", "global_position_message", "gimbal_status_message",
+           "data_stream_intervals",
+           "run_vehicle", "main"]
 
 ID_HEARTBEAT = M.MAVLINK_MSG_ID_HEARTBEAT
 ID_ATTITUDE = M.MAVLINK_MSG_ID_ATTITUDE
 ID_GPI = M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT
 ID_SYSTEM_TIME = M.MAVLINK_MSG_ID_SYSTEM_TIME
+ID_GIMBAL = M.MAVLINK_MSG_ID_GIMBAL_DEVICE_ATTITUDE_STATUS
+GIMBAL_COMPID = M.MAV_COMP_ID_GIMBAL
 _MIN_INTERVAL_S = 0.0025  # 400 Hz: ArduPilot's ceiling too
+_DATA_STREAMS = {  # REQUEST_DATA_STREAM groups, as ArduPilot assigns our streams to them
+    M.MAV_DATA_STREAM_EXTRA1: (ID_ATTITUDE,),
+    M.MAV_DATA_STREAM_POSITION: (ID_GPI,),
+    M.MAV_DATA_STREAM_EXTRA3: (ID_SYSTEM_TIME,),
+}
+
+
+def data_stream_intervals(stream_id: int, rate_hz: int, start: bool) -> dict[int, float | None]:
+    """Message intervals a REQUEST_DATA_STREAM sets (None: off); {} for groups we do not stream. Pure."""
+    if stream_id == M.MAV_DATA_STREAM_ALL:
+        ids = tuple(i for group in _DATA_STREAMS.values() for i in group)
+    else:
+        ids = _DATA_STREAMS.get(stream_id, ())
+    iv = max(1.0 / rate_hz, _MIN_INTERVAL_S) if start and rate_hz > 0 else None
+    return {i: iv for i in ids}
 
 
 @dataclass(frozen=True, slots=True)
@@ -51,6 +75,7 @@ class VehicleConfig:
     attitude_hz: float = 25.0
     position_hz: float = 10.0
     system_time_hz: float = 1.0
+    gimbal_hz: float = 25.0  # only with a stabilised mount
     speedup: float = 1.0
     boot_ms_at_start: int | None = None
     loop: bool = True
@@ -60,7 +85,7 @@ class VehicleConfig:
             v = getattr(self, name)
             if not 1 <= v <= 255:
                 raise ValueError(f"VehicleConfig.{name} must be in [1, 255], got {v}")
-        for name in ("heartbeat_hz", "attitude_hz", "position_hz", "system_time_hz"):
+        for name in ("heartbeat_hz", "attitude_hz", "position_hz", "system_time_hz", "gimbal_hz"):
             v = getattr(self, name)
             if not 0 <= v <= 400:
                 raise ValueError(f"VehicleConfig.{name} must be in [0, 400] (0 = off), got {v}")
@@ -69,11 +94,14 @@ class VehicleConfig:
         if self.boot_ms_at_start is not None and not 0 <= self.boot_ms_at_start < 2**31:
             raise ValueError(f"VehicleConfig.boot_ms_at_start must be in [0, 2^31), got {self.boot_ms_at_start}")
 
-    def default_intervals(self) -> dict[int, float | None]:
+    def default_intervals(self, gimbal: bool = False) -> dict[int, float | None]:
         def iv(hz: float) -> float | None:
             return 1.0 / hz if hz > 0 else None
 
-        return {ID_HEARTBEAT: iv(self.heartbeat_hz), ID_ATTITUDE: iv(self.attitude_hz), ID_GPI: iv(self.position_hz), ID_SYSTEM_TIME: iv(self.system_time_hz)}
+        out = {ID_HEARTBEAT: iv(self.heartbeat_hz), ID_ATTITUDE: iv(self.attitude_hz), ID_GPI: iv(self.position_hz), ID_SYSTEM_TIME: iv(self.system_time_hz)}
+        if gimbal:
+            out[ID_GIMBAL] = iv(self.gimbal_hz)
+        return out
 
 
 # --------------------------------------------------------------------------- pure: routing
@@ -109,6 +137,18 @@ def attitude_message(flight: FlightScript, t_s: float, boot_ms: int) -> MAVLinkM
     s = uav_state(flight, t_s)
     p, q, r = body_rates(flight, t_s)
     return M.MAVLink_attitude_message(boot_ms & 0xFFFFFFFF, s.roll_rad, s.pitch_rad, s.yaw_rad, float(p), float(q), float(r))
+
+
+def gimbal_status_message(flight: FlightScript, boot_ms: int) -> MAVLinkMessage:
+    """GIMBAL_DEVICE_ATTITUDE_STATUS of a stabilised mount: its angles as a quaternion, roll and
+    pitch relative to the horizon and yaw relative to the vehicle's heading (flag
+    YAW_IN_VEHICLE_FRAME), rates zero (the gimbal holds the mount angles exactly)."""
+    from companion.telemetry import quaternion_from_euler
+
+    m = flight.mount
+    q = quaternion_from_euler(math.radians(m.roll_deg), math.radians(m.pitch_deg), math.radians(m.yaw_deg))
+    flags = M.GIMBAL_DEVICE_FLAGS_ROLL_LOCK | M.GIMBAL_DEVICE_FLAGS_PITCH_LOCK | M.GIMBAL_DEVICE_FLAGS_YAW_IN_VEHICLE_FRAME
+    return M.MAVLink_gimbal_device_attitude_status_message(0, 0, boot_ms & 0xFFFFFFFF, flags, [float(v) for v in q], 0.0, 0.0, 0.0, 0)
 
 
 def global_position_message(scenario, t_s: float, boot_ms: int, dt_s: float = 0.05) -> MAVLinkMessage:
@@ -152,7 +192,8 @@ class SimVehicle:
         ]
         self._lock = threading.Lock()
         self._routes: dict[tuple[int, int], int] = {}
-        self._intervals = [config.default_intervals() for _ in self._links]
+        self._gimbal = bool(scenario.flight.mount.stabilised)
+        self._intervals = [config.default_intervals(self._gimbal) for _ in self._links]
         self._next_due: dict[tuple[int, int], float] = {}
         self._t0_s = clock()
         self._stop = threading.Event()
@@ -232,7 +273,12 @@ class SimVehicle:
         if not is_for(cfg.sysid, cfg.compid, ts, tc):
             return
         mtype = msg.get_type()
-        if mtype == "TIMESYNC" and msg.tc1 == 0:
+        if mtype == "REQUEST_DATA_STREAM" and ts == cfg.sysid:
+            with self._lock:
+                for msg_id, iv in data_stream_intervals(int(msg.req_stream_id), int(msg.req_message_rate), bool(msg.start_stop)).items():
+                    self._intervals[link.index][msg_id] = iv
+                    self._next_due.pop((link.index, msg_id), None)
+        elif mtype == "TIMESYNC" and msg.tc1 == 0:
             link.send(M.MAVLink_timesync_message(self.boot_ms(rx_s) * 1_000_000, msg.ts1))
         elif mtype in ("COMMAND_LONG", "COMMAND_INT") and ts == cfg.sysid:
             self._handle_command(link, msg, rx_s)
@@ -241,7 +287,7 @@ class SimVehicle:
         p1, p2 = float(msg.param1), float(msg.param2)
         result = M.MAV_RESULT_UNSUPPORTED
         reply: MAVLinkMessage | None = None
-        streams = self.config.default_intervals()
+        streams = self.config.default_intervals(self._gimbal)
         if msg.command == M.MAV_CMD_SET_MESSAGE_INTERVAL:
             msg_id = int(p1) if math.isfinite(p1) else -1
             if msg_id not in streams or not math.isfinite(p2) or (p2 < 0 and p2 != -1):
@@ -260,7 +306,7 @@ class SimVehicle:
                 result = M.MAV_RESULT_DENIED
         link.send(M.MAVLink_command_ack_message(msg.command, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()))
         if reply is not None:
-            link.send(reply)
+            link.send(reply, **({"src_component": GIMBAL_COMPID} if reply.get_msgId() == ID_GIMBAL else {}))
 
     # ------------------------------------------------------------------ streams
 
@@ -281,6 +327,8 @@ class SimVehicle:
             return global_position_message(self.scenario, t, boot)
         if msg_id == ID_SYSTEM_TIME:
             return M.MAVLink_system_time_message(int(round((self.scenario.start_unix_s + el) * 1e6)), boot & 0xFFFFFFFF)
+        if msg_id == ID_GIMBAL:
+            return gimbal_status_message(self.scenario.flight, boot)
         raise ValueError(f"not a vehicle stream: {msg_id}")
 
     def _tick(self, now_s: float) -> None:
@@ -299,7 +347,10 @@ class SimVehicle:
         for li, msg_id in plan:
             if msg_id not in built:
                 built[msg_id] = self._stream_message(msg_id, now_s)
-            self._links[li].send(built[msg_id])
+            if msg_id == ID_GIMBAL:  # from the gimbal device, a component of this vehicle
+                self._links[li].send(built[msg_id], src_component=GIMBAL_COMPID)
+            else:
+                self._links[li].send(built[msg_id])
 
     def _run(self) -> None:
         while not self._stop.wait(0.002):
