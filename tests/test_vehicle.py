@@ -317,7 +317,7 @@ def _mavproxy() -> list[str] | None:
     return [sys.executable, exe] if Path(exe).exists() else None
 
 
-@pytest.mark.skipif(_mavproxy() is None, reason="MAVProxy is not installed (pip install MAVProxy)")
+@pytest.mark.skipif(_mavproxy() is None, reason="MAVProxy is not installed (make test installs it: pip install --no-deps MAVProxy pyserial)")
 def test_camera_through_mavproxy(tmp_path) -> None:
     """GCS ─udp─ MAVProxy ─udp─ vehicle ─tcp─ camera: a real router on the GCS side."""
     v = SimVehicle(_scenario(), ["tcpin:127.0.0.1:0", "udpin:127.0.0.1:0"]).start()
