@@ -39,6 +39,7 @@ from bench.report import BENCHMARKS_MD, provenance, write_section
 __all__ = ["run_scenario", "main"]
 
 IMAGE_HZ, GEO_HZ = 50.0, 10.0
+STAGES = ("motion", "detect", "track")
 TARGETS = {"p99_ms": 50.0, "drop_pct": 0.0, "geo_m": 5.0}
 
 
@@ -100,6 +101,7 @@ class _FrameRow:
     latlon_e7: tuple[int, int] | None
     geo_err_m: float | None
     n_in_view: int
+    stages_ms: tuple[float, float, float]  # motion, detect, track
 
 
 @dataclass
@@ -120,6 +122,7 @@ class Result:
     pipeline_ms: np.ndarray  # of which Pipeline.step
     send_ms: np.ndarray  # status handed over -> IMAGE_STATUS at the GCS (stream schedule, sockets, the vehicle's routing)
     geo_err_m: np.ndarray
+    stages_ms: np.ndarray  # (n processed, 3) motion, detect, track
     selections: int
     statuses_matched: int
     statuses_active: int
@@ -228,7 +231,9 @@ def run_scenario(name: str, seed: int = 0, n_frames: int | None = None, mode: st
                 n, e = ned_from_geodetic(st.lat_deg, st.lon_deg, sc.lat0_deg, sc.lon0_deg)
                 tn, te = truth.centre_ne_m[i]  # type: ignore[attr-defined]
                 geo = math.hypot(float(n) - tn, float(e) - te)
-        rows.append(_FrameRow(r.frame.index, r.frame.t_ns / 1e9, r.received_s, done, float(r.result.timings_ms.get("total", float("nan"))), rect, latlon, geo, n_view))
+        tm = r.result.timings_ms
+        rows.append(_FrameRow(r.frame.index, r.frame.t_ns / 1e9, r.received_s, done, float(tm.get("total", math.nan)), rect, latlon, geo, n_view,
+                              tuple(float(tm.get(k, math.nan)) for k in STAGES)))  # type: ignore[arg-type]
 
     app = App(cfg, out=out, scenario=sc if source is None else None, source=source, observer=observe, stop_event=stop)
     box.append(app)
@@ -271,7 +276,8 @@ def run_scenario(name: str, seed: int = 0, n_frames: int | None = None, mode: st
     height = float(sc.flight.alt_knots[0][1])
     notes = [] if codes == [0] else [f"app exit code {codes}"]
     return Result(name, mode, height, s.frames_in, s.frames_processed, s.frames_dropped, dt, float(n_view.mean()), int(n_view.max()),
-                  float(np.mean(tracks_n)) if tracks_n else 0.0, *parts, geo, selections, matched, active, notes)
+                  float(np.mean(tracks_n)) if tracks_n else 0.0, *parts, geo, np.array([r.stages_ms for r in rows]).reshape(-1, 3),
+                  selections, matched, active, notes)
 
 
 def _pick(truth, sc) -> tuple[float, float, float, float] | None:
@@ -335,6 +341,24 @@ def table(results: list[Result]) -> str:
     return head + "\n".join(lines) + "\n"
 
 
+def stage_table(results: list[Result]) -> str:
+    """Where the pipeline's time goes: each stage's p50 / p99, and its mean share in the slowest 5% of frames."""
+    head = ("| scenario | camera | motion p50 / p99 ms | detect p50 / p99 ms | track p50 / p99 ms | slowest 5% of frames: total, motion / detect / track mean ms |\n"
+            "|---|---|---|---|---|---|\n")
+    lines = []
+    for r in results:
+        st = r.stages_ms
+        if not len(st):
+            continue
+        tot = st.sum(axis=1)
+        slow = st[tot >= np.percentile(tot, 95)]
+        cam = "25 fps replay" if r.mode == "replay" else "rendered from telemetry"
+        cells = " | ".join(f"{np.percentile(st[:, i], 50):.1f} / {np.percentile(st[:, i], 99):.1f}" for i in range(3))
+        lines.append(f"| `sim:{r.scenario}` | {cam} | {cells} | >= {np.percentile(tot, 95):.1f}: "
+                     f"{' / '.join(f'{v:.1f}' for v in slow.mean(axis=0))} |")
+    return head + "\n".join(lines) + "\n"
+
+
 def verdict(results: list[Result]) -> str:
     out = []
     for r in results:
@@ -361,7 +385,7 @@ def main(argv: list[str] | None = None) -> int:
             print(f"bench.latency: flying sim:{name} in real time ({mode}) ...", file=sys.stderr, flush=True)
             results.append(run_scenario(name, args.seed, args.frames, mode))
             print(table(results[-1:]), file=sys.stderr, flush=True)
-    text = table(results) + "\n" + verdict(results)
+    text = table(results) + "\n" + verdict(results) + "\nWhere the pipeline's time goes (all processed frames):\n\n" + stage_table(results)
     print(text)
     if args.frames is None and not args.no_write:
         cmd = "python -m bench.latency" + (f" --scenarios {' '.join(args.scenarios)}" if args.scenarios != ["busy", "pan-convoy"] else "")
