@@ -27,6 +27,7 @@ from __future__ import annotations
 import argparse
 import math
 import multiprocessing as mp
+import os
 import sys
 import threading
 import time
@@ -380,12 +381,15 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--no-write", action="store_true", help="print only")
     args = p.parse_args(argv)
     results = []
+    load0 = os.getloadavg()[0]
     for mode in args.modes:
         for name in args.scenarios:
             print(f"bench.latency: flying sim:{name} in real time ({mode}) ...", file=sys.stderr, flush=True)
             results.append(run_scenario(name, args.seed, args.frames, mode))
             print(table(results[-1:]), file=sys.stderr, flush=True)
-    text = table(results) + "\n" + verdict(results) + "\nWhere the pipeline's time goes (all processed frames):\n\n" + stage_table(results)
+    load = (f"Load average (1 min) of the machine: {load0:.1f} at the start, {os.getloadavg()[0]:.1f} at the end "
+            f"({os.cpu_count()} CPUs); other work on the machine inflates the tails.\n\n")
+    text = load + table(results) + "\n" + verdict(results) + "\nWhere the pipeline's time goes (all processed frames):\n\n" + stage_table(results)
     print(text)
     if args.frames is None and not args.no_write:
         cmd = "python -m bench.latency" + (f" --scenarios {' '.join(args.scenarios)}" if args.scenarios != ["busy", "pan-convoy"] else "")
