@@ -60,7 +60,7 @@ from companion.mavlink import (
     TrackPointCommand,
     TrackRectangleCommand,
 )
-from companion.sources import Source, SourceError, SourceInfo, open_source
+from companion.sources import LiveConfig, Source, SourceError, SourceInfo, open_source
 from companion.telemetry import PriorStatus, TelemetryBuffer, TelemetryBufferConfig, Why, prior_between
 from tracking.geometry import CameraPose, apply_homography, intersection_area, ned_from_geodetic, rot_z
 from tracking.pipeline import Pipeline, PipelineConfig, StepResult
@@ -73,6 +73,7 @@ __all__ = [
     "EXIT_USAGE",
     "EXIT_INTERRUPTED",
     "SelectionPolicy",
+    "RunMode",
     "AppConfig",
     "AppStats",
     "FrameReport",
@@ -89,7 +90,7 @@ __all__ = [
 log = logging.getLogger(__name__)
 
 EXIT_OK, EXIT_FAILURE, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
-_LIVE_KINDS = frozenset({"v4l2", "rtsp"})  # timed by CLOCK_MONOTONIC, i.e. time.monotonic
+_LIVE_KINDS = frozenset({"v4l2", "rtsp", "live"})  # timed by CLOCK_MONOTONIC, i.e. time.monotonic; "live": any such injected source
 _PUBLISHED = (TrackState.CONFIRMED, TrackState.COASTING)
 
 
@@ -99,6 +100,14 @@ class SelectionPolicy(str, Enum):
     NONE = "none"  # report IDLE until told
     FIRST = "first"  # the oldest confirmed track (lowest ID)
     LARGEST = "largest"  # the confirmed track with the largest box
+
+
+class RunMode(str, Enum):
+    """How frames are taken: ``auto`` is real time with MAVLink or a live source, else offline."""
+
+    AUTO = "auto"
+    REALTIME = "realtime"  # frames at their own pace on a capture thread, the newest wins (files are replayed at their fps)
+    OFFLINE = "offline"  # every frame, as fast as processing goes (not for live sources)
 
 
 def _finite(v: object) -> bool:
@@ -117,6 +126,8 @@ class AppConfig:
     lock onto a different vehicle that drove in. ``target_height_m``: the height above ground a
     box centre is projected to (half a car). ``progress_interval_s`` 0 turns the progress line
     off; otherwise at least 1 s. ``sim_loop`` must match the simulated vehicle's ``loop``.
+    ``live``: timeouts and reconnection of v4l2/rtsp sources. ``mode``: see :class:`RunMode`;
+    ``offline`` with MAVLink renders a ``sim:`` source from its script, not from telemetry.
     """
 
     source: str
@@ -136,6 +147,8 @@ class AppConfig:
     velocity_window_s: float = 1.0
     progress_interval_s: float = 1.0
     sim_loop: bool = True
+    live: LiveConfig = field(default_factory=LiveConfig)
+    mode: RunMode = RunMode.AUTO
 
     def __post_init__(self) -> None:
         o = "AppConfig"
@@ -151,6 +164,10 @@ class AppConfig:
             object.__setattr__(self, "selection", SelectionPolicy(self.selection))
         except ValueError:
             raise ValueError(f"{o}.selection must be one of {', '.join(p.value for p in SelectionPolicy)}, got {self.selection!r}") from None
+        try:
+            object.__setattr__(self, "mode", RunMode(self.mode))
+        except ValueError:
+            raise ValueError(f"{o}.mode must be one of {', '.join(m.value for m in RunMode)}, got {self.mode!r}") from None
         for name, lo, hi in (("hfov_deg", 1.0, 170.0), ("designation_timeout_s", 0.0, 600.0), ("reacquire_margin", 0.0, 5.0),
                              ("target_height_m", 0.0, 100.0), ("velocity_window_s", 0.1, 60.0)):
             v = getattr(self, name)
@@ -168,12 +185,16 @@ class LatestFrame:
     """A one-frame mailbox between a capture thread and the loop: the newest frame wins.
 
     ``put`` replaces a frame nobody took and counts it in :attr:`dropped`; ``close`` ends the
-    stream (with the error that ended it, if any).
+    stream (with the error that ended it, if any). :attr:`taken_put_s` is when the frame last
+    taken was put (``clock``), i.e. when it reached the loop: the latency benchmark's split.
     """
 
-    def __init__(self) -> None:
+    def __init__(self, clock: Callable[[], float] = time.monotonic) -> None:
         self._cond = threading.Condition()
+        self._clock = clock
         self._frame: Frame | None = None
+        self._put_s = math.nan
+        self.taken_put_s = math.nan
         self._closed = False
         self.error: BaseException | None = None
         self.put_count = 0
@@ -184,6 +205,7 @@ class LatestFrame:
             if self._frame is not None:
                 self.dropped += 1
             self._frame = frame
+            self._put_s = self._clock()
             self.put_count += 1
             self._cond.notify()
 
@@ -193,6 +215,8 @@ class LatestFrame:
             if self._frame is None and not self._closed:
                 self._cond.wait(timeout_s)
             frame, self._frame = self._frame, None
+            if frame is not None:
+                self.taken_put_s = self._put_s
             return frame
 
     def close(self, error: BaseException | None = None) -> None:
@@ -486,6 +510,19 @@ class TelemetrySimCamera:
             due = max(due + period, self._clock() - period)
 
 
+def _paced(frames: Iterator[Frame], clock: Callable[[], float], stop: threading.Event) -> Iterator[Frame]:
+    """An offline source replayed in real time: each frame released at its own offset from the
+    first and stamped with our clock at release, as a camera would deliver it."""
+    t0_s: float | None = None
+    for f in frames:
+        if t0_s is None:
+            t0_s = clock() - f.t_ns / 1e9
+        wait = t0_s + f.t_ns / 1e9 - clock()
+        if wait > 0 and stop.wait(wait):
+            return
+        yield Frame(f.index, int(round(clock() * 1e9)), f.image_bgr)
+
+
 # --------------------------------------------------------------------------- the app
 
 
@@ -511,6 +548,8 @@ class AppStats:
     telemetry_rejected: dict[str, int]
     messages_in: int
     messages_out: int
+    source_state: str = "-"  # live sources: "live" or "LOST", with reconnects once lost
+    source_reconnects: int = 0
 
 
 @dataclass(frozen=True, slots=True)
@@ -522,6 +561,8 @@ class FrameReport:
     selection: Selection
     status: TargetStatus
     prior: PriorStatus
+    received_s: float = math.nan  # live sources: when the frame reached the loop (our clock)
+    processed_s: float = math.nan  # when its status was handed to the MAVLink camera
 
 
 class App:
@@ -591,11 +632,13 @@ class App:
             cam = self.camera
             ls = cam.link_stats() if cam is not None else ()
             link = cam.autopilot().state.value if cam is not None else "off"
+            src_status = self._source.status() if self._source is not None and self._source.status is not None else None
             return AppStats(
                 now - self._t0_s, n_in, self._n_done, dropped, (self._n_done - n_prev) / max(now - t_prev, 1e-9),
                 self._vision_errors, self._last_error, self._n_commands, self._n_confirmed, len(self._track_ids), self._target_id, self._target_state,
                 dict(self._prior_counts), self._last_prior, link, self._buffer.stats().rejected,
                 sum(s.messages_in for s in ls), sum(s.messages_out for s in ls),
+                src_status.describe() if src_status is not None else "-", src_status.reconnects if src_status is not None else 0,
             )
 
     @property
@@ -616,7 +659,7 @@ class App:
         """Open the source and the link; returns the offline frame iterator (None when live)."""
         cfg = self.config
         is_sim = cfg.source.startswith("sim:") and self._injected_source is None
-        live_sim = is_sim and bool(cfg.mavlink)
+        live_sim = is_sim and bool(cfg.mavlink) and cfg.mode is not RunMode.OFFLINE
         if is_sim and self._scenario is None:
             from sitl.scenarios import build
 
@@ -628,7 +671,7 @@ class App:
                                                  loop=cfg.sim_loop, stale_s=cfg.telemetry.timeout_s, resize=cfg.resize)
             src: Source = Source(self.sim_camera.info, iter(self.sim_camera))
         else:
-            src = self._injected_source or open_source(cfg.source, cfg.resize)
+            src = self._injected_source or open_source(cfg.source, cfg.resize, cfg.live)
         self._source = src
         info = src.info
         self.source_info = info
@@ -642,24 +685,28 @@ class App:
         if (cam.width_px, cam.height_px) != info.size_px:
             cam = cam.scaled(*info.size_px)
         self.camera_model = cam
-        live = info.kind == "sim-telemetry" or info.kind in _LIVE_KINDS
-        self._local_clock = info.kind == "sim-telemetry" or (info.kind in _LIVE_KINDS and self._clock is time.monotonic)
+        if cfg.mode is RunMode.OFFLINE and info.kind in _LIVE_KINDS:
+            raise SourceError(cfg.source, "a live source runs in real time; drop --offline")
+        paced = cfg.mode is RunMode.REALTIME and info.kind != "sim-telemetry" and info.kind not in _LIVE_KINDS
+        live = info.kind == "sim-telemetry" or info.kind in _LIVE_KINDS or paced
+        self._local_clock = info.kind == "sim-telemetry" or paced or (info.kind in _LIVE_KINDS and self._clock is time.monotonic)
         if cfg.mavlink:
             link = dataclasses.replace(cfg.link, resolution_h_px=info.size_px[0], resolution_v_px=info.size_px[1])
             self.camera = MavlinkCamera(link, list(cfg.mavlink), on_command=self._on_command, on_telemetry=self._on_telemetry, clock=self._clock)
             self.camera.start()  # EndpointError/OSError: run() reports it and closes the source
         if not live:
             return iter(src)
-        self._slot = LatestFrame()
-        self._capture = threading.Thread(target=self._capture_loop, args=(src,), name="capture", daemon=True)
+        self._slot = LatestFrame(self._clock)
+        frames_live = _paced(iter(src), self._clock, self._stop) if paced else iter(src)
+        self._capture = threading.Thread(target=self._capture_loop, args=(frames_live,), name="capture", daemon=True)
         self._capture.start()
         return None
 
-    def _capture_loop(self, src: Source) -> None:
+    def _capture_loop(self, frames: Iterator[Frame]) -> None:
         slot = self._slot
         assert slot is not None
         try:
-            for frame in src:
+            for frame in frames:
                 slot.put(frame)
                 if self._stop.is_set():
                     break
@@ -671,9 +718,11 @@ class App:
 
     def _close(self) -> None:
         self._stop.set()
+        src = self._source
+        if src is not None and src.status is not None:
+            src.close()  # a live source: wakes the capture thread from a read or a reconnect backoff
         if self._capture is not None:
             self._capture.join(5.0)
-        src = self._source
         if src is not None:
             try:
                 src.close()
@@ -714,9 +763,11 @@ class App:
                     if frame is None:
                         break
                     self._n_in += 1
+                    received_s = math.nan
                 else:
                     assert self._slot is not None
                     frame = self._slot.take(0.1)
+                    received_s = self._slot.taken_put_s
                     if frame is None:
                         if self._slot.finished:
                             if self._slot.error is not None:
@@ -725,7 +776,7 @@ class App:
                             break
                         self._progress()
                         continue
-                self._process(frame)
+                self._process(frame, received_s)
                 self._progress()
                 if cfg.max_frames is not None and self._n_done >= cfg.max_frames:
                     break
@@ -733,7 +784,8 @@ class App:
             self._close()
         s = self.stats()
         errs = f", {s.vision_errors} vision errors (last: {s.last_error})" if s.vision_errors else ""
-        print(f"companion: {s.frames_processed} frames processed, {s.frames_dropped} dropped in {s.elapsed_s:.1f} s; "
+        recon = f", source reconnected {s.source_reconnects} times" if s.source_reconnects else ""
+        print(f"companion: {s.frames_processed} frames processed, {s.frames_dropped} dropped in {s.elapsed_s:.1f} s{recon}; "
               f"{s.track_ids} confirmed track IDs{errs}", file=self._out, flush=True)
         return EXIT_INTERRUPTED if self._interrupted else code
 
@@ -759,7 +811,7 @@ class App:
         a = self._buffer.state_at(self._prev_t_s, now_s)
         return prior_between(a, b, cam, self.config.telemetry.prior_confident), b.state
 
-    def _process(self, frame: Frame) -> None:
+    def _process(self, frame: Frame, received_s: float = math.nan) -> None:
         now = self._clock()
         t_s = frame.t_ns / 1e9
         self._size = (frame.image_bgr.shape[1], frame.image_bgr.shape[0])
@@ -778,6 +830,7 @@ class App:
             return
         if self.camera is not None:
             self.camera.set_target(status)
+        processed_s = self._clock()
         confirmed = [t for t in result.tracks if t.state in _PUBLISHED]
         with self._lock:
             self._n_done += 1
@@ -787,7 +840,7 @@ class App:
             self._target_state = sel.state
         if self._observer is not None:
             try:
-                self._observer(FrameReport(frame, result, sel, status, prior))
+                self._observer(FrameReport(frame, result, sel, status, prior, received_s, processed_s))
             except Exception:
                 log.exception("frame observer failed")
 
@@ -853,7 +906,8 @@ class App:
             self._progress_at = (now, self._n_done)
         target = f"#{s.target_id} {s.target_state.value}" if s.target_id is not None else "none"
         errs = f" | errors {s.vision_errors}" if s.vision_errors else ""
-        print(f"companion {s.elapsed_s:6.1f} s | {s.fps:5.1f} fps | frames {s.frames_processed} dropped {s.frames_dropped} | "
+        source = f" | source {s.source_state}" if s.source_state != "-" else ""
+        print(f"companion {s.elapsed_s:6.1f} s | {s.fps:5.1f} fps | frames {s.frames_processed} dropped {s.frames_dropped}{source} | "
               f"tracks {s.tracks_confirmed} | target {target} | autopilot {s.link_state} | prior {s.last_prior}{errs}",
               file=self._out, flush=True)
 
