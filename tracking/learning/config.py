@@ -297,9 +297,10 @@ class ReacquireConfig:
     scans_per_frame: int = 1
     # A new motion detection is compared with the lost targets before it gets a new ID: the
     # nearest this many (to where each would be now) are checked, if similar enough, with a
-    # local cascade. 1: only the nearest may claim it, which keeps look-alikes from swapping
-    # IDs (a tentative track is offered again next frame).
-    claim_candidates: int = 1
+    # local cascade. 1 keeps look-alikes from swapping IDs best, but where a long pan has
+    # carried the lost positions badly (oblique views) the right target may be second nearest:
+    # on out-of-view 2 gave IDF1 0.45 against 0.31, pan-convoy unchanged (0.57, 6 switches).
+    claim_candidates: int = 2
     # Relative NN similarity of the detection's box needed to become a candidate at all.
     claim_min_similarity: float = 0.5
     # A full-frame hit on a window a live track already overlaps by this IoU is that track,
