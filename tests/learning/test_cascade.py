@@ -3,7 +3,7 @@ import pytest
 
 from tracking.geometry import iou_matrix
 from tracking.learning.cascade import TargetModel
-from tracking.learning.config import ExpertConfig, LearningConfig, ScannerConfig
+from tracking.learning.config import ExpertConfig, FernConfig, LearningConfig, ScannerConfig
 
 from .scenes import box, car, ground, lookalike, paste
 
@@ -130,3 +130,18 @@ def test_other_targets_beyond_the_range_are_not_taught(world):
     n_before = model.nn.negatives_.n
     model.learn(frame, box(tgt, (100, 100)), np.array([box(la, (250, 200))]))
     assert model.nn.negatives_.n == n_before
+
+
+def test_the_n_expert_spares_windows_on_the_track_when_the_detection_caught_a_fragment(world):
+    bg, tgt, _ = world
+    frame = paste(bg, (tgt, (100, 100)))
+    whole = box(tgt, (100, 100))
+    x, y, w, h = whole
+    fragment = np.array([x, y, max(3, w // 3), h])  # motion caught only the car's rear third
+    cfg = LearningConfig(ferns=FernConfig(threshold=0.05))  # permissive: many windows called positive
+    a, b = birth(bg, tgt, config=cfg), birth(bg, tgt, config=cfg)
+    ra = a.learn(frame, fragment)
+    rb = b.learn(frame, fragment, track_xywh_px=whole)
+    on_car = lambda r: {i for i in r.n_labelled.tolist() if iou(r.windows_xywh_px[i], whole) >= 0.2}
+    assert on_car(ra), "premise: around a fragment the N-expert labels windows on the rest of the car negative"
+    assert not on_car(rb)

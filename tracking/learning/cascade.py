@@ -299,11 +299,17 @@ class TargetModel:
         return wrong & novel
 
     def learn(self, frame: Frame, positive_xywh_px: np.ndarray,
-              negatives_xywh_px: np.ndarray | None = None) -> LearnReport:
+              negatives_xywh_px: np.ndarray | None = None,
+              track_xywh_px: np.ndarray | None = None) -> LearnReport:
         """One "Object" frame: P-expert windows around ``positive_xywh_px`` (the associated
         detection), N-expert windows the ferns wrongly accept, and the other targets' boxes
         ``negatives_xywh_px`` as negatives. Bootstrapped: only samples the model gets wrong (or
-        within the update margin) are added. Sets ``last_xywh_px``."""
+        within the update margin) are added. Sets ``last_xywh_px``.
+
+        ``track_xywh_px`` (the track's filtered box) widens "where the target is" for the
+        N-expert: a window is negative only if it overlaps neither the detection nor the track
+        by ``n_iou``, so a detection that caught only part of a vehicle does not teach its
+        other parts away."""
         cfg, ec = self.config, self.config.experts
         pos = snap_box(positive_xywh_px, self.image_wh_px)
         if pos is None:
@@ -334,8 +340,9 @@ class TargetModel:
         thr, margin = cfg.ferns.threshold, cfg.ferns.update_margin
         iou = iou_with(w, pos)
         p_labelled = p_from_iou(iou, ec.p_iou, ec.max_positives)
+        iou_where = iou if track_xywh_px is None else np.maximum(iou, iou_with(w, np.asarray(track_xywh_px, float)))
         p_idx = p_labelled[proba[p_labelled] < thr + margin]
-        n_idx = n_from_iou(iou, proba > thr, ec.n_iou)
+        n_idx = n_from_iou(iou_where, proba > thr, ec.n_iou)
         n_nn = n_idx[np.argsort(-proba[n_idx], kind="stable")[:ec.max_nn_negatives]]
         near = near_other_windows(w, ob, ec.p_iou, ec.max_positives)
         n_idx = np.union1d(n_idx, near[proba[near] > thr - margin])

@@ -177,7 +177,7 @@ class ModelPool:
                     pass
                 continue
             others = np.delete(boxes, i, axis=0)
-            lessons[t.id] = model.learn(grey, det, others)
+            lessons[t.id] = model.learn(grey, det, others, np.asarray(t.xywh_px, float))
         return lessons
 
     # ------------------------------------------------------------------ re-capture
