@@ -6,12 +6,13 @@ writes a JSON result on stdout:
 
 job = {"frames": {"kind": "video", "path": P, "resize": [w, h] | null}
                  | {"kind": "images", "paths": [...], "resize": ...}
-                 | {"kind": "npy", "path": P},
+                 | {"kind": "npy", "path": P},  (each may add "max_frames": n)
        "init_xywh": [x, y, w, h], "init_frame": 0, "trackers": ["KCF", ...]}
 result = {name: {"boxes": [[x, y, w, h] | null per frame], "fps": f, "error": str | null}}
 
 Frames before ``init_frame`` get null. A tracker that reports failure gets null for that
-frame (counted as lost by the paper's metrics). fps counts only the trackers' own calls.
+frame (counted as lost by the paper's metrics). fps counts only the trackers' own calls, in
+the thread's CPU time (as our pipeline's timings), so other load on the machine stays out.
 """
 
 from __future__ import annotations
@@ -25,6 +26,14 @@ import numpy as np
 
 
 def _frames(spec: dict):
+    limit = spec.get("max_frames")
+    for k, img in enumerate(_all_frames(spec)):
+        if limit is not None and k >= limit:
+            break
+        yield img
+
+
+def _all_frames(spec: dict):
     size = tuple(spec["resize"]) if spec.get("resize") else None
 
     def fit(img):
@@ -99,7 +108,7 @@ def run(job: dict) -> dict:
             if k < init_frame or res["error"] is not None:
                 res["boxes"].append(None)
                 continue
-            t0 = time.perf_counter()
+            t0 = time.thread_time()
             try:
                 if k == init_frame:
                     trk = _make(name)
@@ -113,7 +122,7 @@ def run(job: dict) -> dict:
                 res["error"] = f"{type(e).__name__}: {e}"
                 res["boxes"].append(None)
                 continue
-            res["seconds"] += time.perf_counter() - t0
+            res["seconds"] += time.thread_time() - t0
             res["frames"] += 1
             res["boxes"].append([float(v) for v in box] if ok else None)
     for res in out.values():

@@ -17,7 +17,8 @@ import argparse
 import json
 import sys
 import time
-from dataclasses import dataclass
+import tempfile
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import cv2
@@ -29,8 +30,12 @@ from tracking.evaluation import mot_metrics, score_auto_initialised, score_singl
 from tracking.motion import HomographyPrior
 from tracking.pipeline import Pipeline, PipelineConfig
 from tracking.tracker import published
+from sitl.scenarios import Scenario
 
-__all__ = ["run_sim", "run_source", "main"]
+__all__ = ["RunOutput", "SimClip", "render_scenario", "run_clip", "run_sim", "run_source", "score_peers", "main"]
+
+MTD = PipelineConfig(learning=None)
+"""What this script measures: the paper's MTD baseline (``PipelineConfig()`` is now the full P-N system)."""
 
 PUBLISHED = {"egtest01": {"name": "paper MTD (Eglin1)", "recall": 1.0, "overlap_pct": 83.8}}
 
@@ -40,6 +45,52 @@ class RunOutput:
     rows: np.ndarray  # (m, 6) frame (0-based), id, x, y, w, h of published tracks
     n_frames: int
     ms_per_frame: float
+    # Per frame: each stage's CPU ms (StepResult.timings_ms keys) and the number of published tracks.
+    timings_ms: dict[str, np.ndarray] = field(default_factory=dict)
+    live_tracks: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=int))
+
+
+@dataclass(frozen=True, slots=True)
+class SimClip:
+    """A scenario rendered once, so several trackers can be fed the very same pixels.
+
+    ``frames_path`` is an ``.npy`` of shape (n, h, w, 3) uint8 (``bench._peer_worker`` reads it
+    as ``{"kind": "npy"}``); ``priors[k]`` is the telemetry homography from frame k-1 to k
+    (NaN for frame 0); ``gt`` rows are frame, vehicle id, x, y, w, h, visibility of every
+    vehicle in view with visibility > 0.
+    """
+
+    scenario: Scenario
+    frames_path: Path
+    t_ns: np.ndarray
+    priors: np.ndarray
+    gt: np.ndarray
+
+
+class _Recorder:
+    """Collects what run_* report: published rows, per-stage CPU ms, live tracks, step CPU ms."""
+
+    def __init__(self) -> None:
+        self.rows: list[list[float]] = []
+        self.ms: list[float] = []
+        self.stages: dict[str, list[float]] = {}
+        self.live: list[int] = []
+
+    def step(self, pipe: Pipeline, frame, prior=None):
+        t0 = time.thread_time()
+        res = pipe.step(frame, prior)
+        self.ms.append((time.thread_time() - t0) * 1e3)  # CPU time: other load stays out
+        shown = _published(res, frame.index)
+        self.rows += shown
+        self.live.append(len(shown))
+        for key, v in res.timings_ms.items():
+            self.stages.setdefault(key, []).append(v)
+        return res
+
+    def output(self, n_frames: int) -> RunOutput:
+        return RunOutput(np.array(self.rows, float).reshape(-1, 6), n_frames,
+                         float(np.median(self.ms)) if self.ms else float("nan"),
+                         {k: np.array(v) for k, v in self.stages.items()}, np.array(self.live, dtype=int))
 
 
 def _published(result, k: int) -> list[list[float]]:
@@ -51,55 +102,102 @@ def _progress(label: str, k: int, n: int) -> None:
         print(f"{label}: {k + 1}/{n} frames", file=sys.stderr)
 
 
-def run_sim(name: str, seed: int, n_frames: int | None,
-            config: PipelineConfig | None = None) -> tuple[RunOutput, np.ndarray]:
-    """Our tracker on a simulated scenario; returns its rows and the ground-truth rows
-    (frame, vehicle id, x, y, w, h, visibility) of every vehicle in view."""
+def render_scenario(scenario: Scenario, out_dir: Path, label: str = "bench render") -> SimClip:
+    """Render every frame of ``scenario`` into ``out_dir/frames.npy`` with its ground truth and
+    telemetry priors (the same noisy telemetry ``sitl.export`` writes to the tlog)."""
     from sitl.render import Simulator
-    from sitl.scenarios import build
     from sitl.telemetry import telemetry_at_frames
     from tracking.prior import homography_prior
-    from tracking.types import Frame
 
-    sc = build(name, seed=seed, n_frames=n_frames)
+    sc = scenario
     sim = Simulator(sc)
     tel = telemetry_at_frames(sc)
     r_bc = sc.flight.mount.r_body_from_cam()
-    pipe = Pipeline(config)
-    rows, gt, ms = [], [], []
+    path = Path(out_dir) / "frames.npy"
+    frames = np.lib.format.open_memmap(path, mode="w+", dtype=np.uint8, shape=(sc.n_frames, sc.height_px, sc.width_px, 3))
+    priors = np.full((sc.n_frames, 3, 3), np.nan)
+    t_ns = np.zeros(sc.n_frames, dtype=np.int64)
+    gt = []
     for k in range(sc.n_frames):
         f = sim.render(k)
-        prior = HomographyPrior(homography_prior(sim.k, r_bc, tel[k - 1], tel[k]), confident=True) if k else None
-        t0 = time.thread_time()
-        res = pipe.step(Frame(k, f.t_ns, f.image_bgr), prior)
-        ms.append((time.thread_time() - t0) * 1e3)  # CPU time: other load stays out
-        rows += _published(res, k)
+        frames[k] = f.image_bgr
+        t_ns[k] = f.t_ns
+        if k:
+            priors[k] = homography_prior(sim.k, r_bc, tel[k - 1], tel[k])
         t = f.truth
         for vid, box, vis, iv in zip(t.ids, t.xywh_px, t.visibility, t.in_view):
             if iv and vis > 0:
                 gt.append([k, vid, *box, vis])
-        _progress(f"bench.track {name}", k, sc.n_frames)
-    return RunOutput(np.array(rows, float).reshape(-1, 6), sc.n_frames, float(np.median(ms))), np.array(gt, float).reshape(-1, 7)
+        _progress(f"{label} {sc.name}", k, sc.n_frames)
+    frames.flush()
+    del frames
+    return SimClip(sc, path, t_ns, priors, np.array(gt, float).reshape(-1, 7))
+
+
+def run_clip(clip: SimClip, config: PipelineConfig | None = None, use_prior: bool = True,
+             label: str = "bench.track") -> RunOutput:
+    """Our tracker on a rendered clip, with the telemetry prior (``confident=True``) unless
+    ``use_prior`` is False. Stage timings use the thread's CPU clock."""
+    from tracking.types import Frame
+
+    frames = np.load(clip.frames_path, mmap_mode="r")
+    pipe = Pipeline(config, clock=time.thread_time)
+    rec = _Recorder()
+    n = len(frames)
+    for k in range(n):
+        prior = HomographyPrior(clip.priors[k], confident=True) if k and use_prior else None
+        rec.step(pipe, Frame(k, int(clip.t_ns[k]), np.ascontiguousarray(frames[k])), prior)
+        _progress(f"{label} {clip.scenario.name}", k, n)
+    return rec.output(n)
+
+
+def run_sim(name: str, seed: int, n_frames: int | None,
+            config: PipelineConfig | None = None) -> tuple[RunOutput, np.ndarray]:
+    """Our tracker on a simulated scenario; returns its rows and the ground-truth rows
+    (frame, vehicle id, x, y, w, h, visibility) of every vehicle in view."""
+    from sitl.scenarios import build
+
+    with tempfile.TemporaryDirectory(prefix="bench-track-") as tmp:
+        clip = render_scenario(build(name, seed=seed, n_frames=n_frames), Path(tmp), "bench.track render")
+        return run_clip(clip, config), clip.gt
 
 
 def run_source(uri: str, resize: tuple[int, int] | None, n_frames: int | None,
-               config: PipelineConfig | None = None) -> RunOutput:
+               config: PipelineConfig | None = None, label: str = "bench.track") -> RunOutput:
     from companion.sources import open_source
 
-    pipe = Pipeline(config)
-    rows, ms, n = [], [], 0
+    pipe = Pipeline(config, clock=time.thread_time)
+    rec = _Recorder()
+    n = 0
     with open_source(uri, resize=resize) as src:
         total = src.info.n_frames if n_frames is None else min(n_frames, src.info.n_frames or n_frames)
         for frame in src:
             if n_frames is not None and frame.index >= n_frames:
                 break
-            t0 = time.thread_time()
-            res = pipe.step(frame)
-            ms.append((time.thread_time() - t0) * 1e3)  # CPU time: other load stays out
-            rows += _published(res, frame.index)
+            rec.step(pipe, frame)
             n += 1
-            _progress(f"bench.track {uri}", frame.index, total or 0)
-    return RunOutput(np.array(rows, float).reshape(-1, 6), n, float(np.median(ms)))
+            _progress(f"{label} {uri}", frame.index, total or 0)
+    return rec.output(n)
+
+
+def score_peers(frames_spec: dict, gt_xywh: np.ndarray, init_frame: int = 0,
+                trackers: tuple[str, ...] | None = None) -> dict[str, dict]:
+    """OpenCV's trackers initialised with the ground-truth box on ``init_frame``, scored with
+    the paper's metrics (``score_single_target``); each entry adds the peer's ``fps`` and
+    ``error`` (a peer that raised)."""
+    from bench.peers import PEERS, run_peers
+
+    n = len(gt_xywh)
+    out = {}
+    spec = {**frames_spec, "max_frames": n}  # no frame past the ground truth is read
+    for pname, res in run_peers(spec, gt_xywh[init_frame], init_frame, trackers or PEERS).items():
+        boxes = res["boxes"][:n]
+        boxes = np.vstack([boxes, np.full((n - len(boxes), 4), np.nan)])
+        ps = score_single_target(gt_xywh, boxes, init_frame=init_frame).as_dict()
+        ps["fps"] = res["fps"]
+        ps["error"] = res["error"]
+        out[pname] = ps
+    return out
 
 
 def _real_sequences(root: Path | None) -> list[dict]:
@@ -146,7 +244,7 @@ def main(argv: list[str] | None = None) -> int:
         "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for name in [s for s in args.scenarios.split(",") if s]:
-        out, gt = run_sim(name, args.seed, args.frames)
+        out, gt = run_sim(name, args.seed, args.frames, MTD)
         m = mot_metrics(gt, out.rows).as_dict()
         loose = mot_metrics(gt, out.rows, iou_threshold=0.3).as_dict()
         m.update(ms_per_frame=out.ms_per_frame, mota_iou03=loose["mota"], idf1_iou03=loose["idf1"])
@@ -159,7 +257,7 @@ def main(argv: list[str] | None = None) -> int:
     if not args.no_real:
         for seq in _real_sequences(args.data or data_root()):
             gt = seq["gt"] if args.frames is None else seq["gt"][: args.frames]
-            out = run_source(seq["uri"], seq["resize"], args.frames)
+            out = run_source(seq["uri"], seq["resize"], args.frames, MTD)
             s = score_auto_initialised(gt, out.rows).as_dict()
             s["fps"] = 1e3 / out.ms_per_frame
             entry = {"ours_mtd": s}
@@ -168,17 +266,11 @@ def main(argv: list[str] | None = None) -> int:
                 pub = PUBLISHED[seq["name"]]
                 real_lines.append(f"| {seq['name']} | {pub['name']}, published | {pub['recall']:.2f} | — | — | {pub['overlap_pct']:.1f} | — | — |")
             if not args.no_peers:
-                from bench.peers import run_peers
-
                 spec = dict(seq["peer_frames"])
                 if args.frames is not None and spec["kind"] == "images":
                     spec["paths"] = spec["paths"][: args.frames]
-                peers = run_peers(spec, gt[0])
-                for pname, res in peers.items():
-                    boxes = res["boxes"][: len(gt)]
-                    boxes = np.vstack([boxes, np.full((len(gt) - len(boxes), 4), np.nan)])
-                    ps = score_single_target(gt, boxes).as_dict()
-                    ps["fps"] = res["fps"]
+                for pname, ps in score_peers(spec, gt).items():
+                    ps.pop("error")
                     entry[pname] = ps
                     shown = ps if ps["tracked_frames"] > 1 else {**ps, "overlap_pct": None, "mean_iou": None}
                     real_lines.append(f"| {seq['name']} | OpenCV {pname} (GT-initialised) | {_fmt(ps['recall'])} | {_fmt(ps['recall_all'])} | 0 | {_fmt(shown['overlap_pct'], '.1f')} | {_fmt(shown['mean_iou'])} | {_fmt(ps['fps'], '.0f')} |")
