@@ -214,7 +214,7 @@ def tables(result: dict) -> dict[str, list[str]]:
         tgt = result[name].get("target")
         for c in ("full", "mtd"):
             r = s[c]
-            what = f"vehicle {tgt['vehicle_id']}" if tgt else "annotated"
+            what = f"vehicle {tgt['vehicle_id']} from frame {tgt['first_frame']}" if tgt else "annotated"
             lines.append(f"| {name} | {LABELS[c]} | {what} | {_fmt(r['init_frames'], 'd')} | {_fmt(r['recall'])} | {_fmt(r['recall_all'])} | "
                          f"{_fmt(r['overlap_pct'], '.1f')} | {_fmt(r['mean_iou'])} | {_fmt(r['success_auc'])} | {_fmt(r['fps'], '.0f')} |")
     out["ours"] = lines
@@ -372,9 +372,9 @@ def _write_docs(result: dict, t: dict[str, list[str]], argv: list[str] | None) -
         "ours gets the simulator's noisy telemetry as the homography prior (the telemetry `sitl.export` writes to the tlog).",
         "",
         f"Single target of a simulated scenario: the first frame with a vehicle at least {TARGET_VISIBILITY:.0%} visible "
-        f"(frame 0 in every scenario here), and among those vehicles the one that stays at least {TARGET_VISIBILITY:.0%} "
-        "visible for the longest unbroken run from it (ties: lowest id). Its ground truth counts wherever it is in view "
-        "and not fully hidden; elsewhere the frame is skipped.",
+        f"(the *target* column below; the peers are initialised there), and among those vehicles the one that stays at "
+        f"least {TARGET_VISIBILITY:.0%} visible for the longest unbroken run from it (ties: lowest id). Its ground truth "
+        "counts wherever it is in view and not fully hidden (from that frame on); elsewhere the frame is skipped.",
         "",
         "Paper's metrics: recall = frames tracked before drift (first frame with no overlap) / frames from "
         "initialisation on; average overlap = mean |track ∩ gt| / |gt| over those frames (it rewards oversized boxes, "
