@@ -70,7 +70,7 @@ def test_a_searched_sliver_inside_a_detected_track_is_dropped_as_a_duplicate() -
     out = trk.update(_dets((100, 100, 40, 20)), np.eye(3), 0.04, (640, 480),
                      search=lambda t: np.array([104, 102, 30, 8.0]) if t.id == 2 else None)
     assert [t.id for t in out] == [1]
-    assert [t.id for t in trk.duplicates] == [2] and trk.removed == ()
+    assert [t.id for t in trk.dropped] == [2] and trk.removed == ()
     # Side by side (a convoy) they are not duplicates.
     trk2 = Tracker(TrackerConfig(confirm_hits=1, window_frames=1), ids=itertools.count(1))
     trk2.update(_dets((100, 100, 40, 20), (145, 100, 40, 20)), np.eye(3), 0.04, (640, 480))
@@ -89,3 +89,25 @@ def test_a_lost_target_is_looked_for_where_its_ground_went_and_within_its_reach(
     for _ in range(100):  # 4 s unseen: reach 2 + 12 box lengths = 280 px
         lt.carry(np.eye(3), 0.04)
     assert lt.reachable(np.array([420, 100, 20, 10.0]), cfg) and not lt.reachable(np.array([520, 100, 20, 10.0]), cfg)
+
+
+def test_a_track_living_on_searches_between_rare_detections_is_dropped_not_lost() -> None:
+    cfg = TrackerConfig(confirm_hits=1, window_frames=1, min_detected_share=0.2, share_window_frames=20,
+                        max_undetected_s=10.0)
+    trk = Tracker(cfg, ids=itertools.count(1))
+    box = (100, 100, 20, 10)
+    trk.update(_dets(box), np.eye(3), 0.04, (640, 480))
+    gone_at = None
+    for k in range(1, 60):  # detected every 10th frame, the search finds it in between
+        dets = _dets(box) if k % 10 == 0 else _dets()
+        trk.update(dets, np.eye(3), 0.04, (640, 480), search=lambda t: np.array(box, float))
+        if not trk.tracks:
+            gone_at = k
+            break
+    assert gone_at == 20, gone_at  # the first full 20-frame window holds 2 detections (k = 10, 20): 0.1 < 0.2
+    assert [t.id for t in trk.dropped] == [1] and trk.removed == ()
+    # Detected every other frame it stays.
+    trk2 = Tracker(cfg, ids=itertools.count(1))
+    for k in range(60):
+        trk2.update(_dets(box) if k % 2 == 0 else _dets(), np.eye(3), 0.04, (640, 480), search=lambda t: np.array(box, float))
+    assert [t.id for t in trk2.tracks] == [1]

@@ -127,7 +127,7 @@ class Pipeline:
             tracks = self._tracker.update(detections, h, dt_s, size, search=pool.search(grey, self._prev_grey),
                                           claim=pool.claim(grey))
             t3 = self._clock()
-            lessons = pool.update(grey, tracks, self._tracker.removed, frame.t_ns, self._tracker.duplicates)
+            lessons = pool.update(grey, tracks, self._tracker.removed, frame.t_ns, self._tracker.dropped)
             for tid, box in pool.recapture(grey, tracks):
                 self._tracker.restore(tid, box)
             tracks, recaptured = self._tracker.tracks, tuple(pool.revived)

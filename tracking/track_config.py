@@ -100,6 +100,12 @@ class TrackerConfig:
     # forgotten, and a new detection re-claims its ID), shorter ends sooner the false tracks
     # the cascade keeps finding on static texture (roof edges with parallax).
     max_undetected_s: float = 3.0
+    # ... and a track whose last share_window_frames frames had a detection in fewer than
+    # min_detected_share of them is removed (lost) too: a real car is detected most of the
+    # time it moves, while a patch of roof the parallax flags now and then lives on searches
+    # between its rare detections (orbit). 0 disables.
+    min_detected_share: float = 0.15
+    share_window_frames: int = 50
     # Longest coast in frames (whichever limit comes first): bounds work at high frame rates.
     max_coast_frames: int = 30
     # A coasting track whose centroid is this far outside the image is removed: larger keeps
@@ -119,6 +125,10 @@ class TrackerConfig:
         _require(self, "max_coast_s", _finite(self.max_coast_s) and self.max_coast_s > 0, "a finite number > 0")
         _require(self, "max_undetected_s", _finite(self.max_undetected_s) and self.max_undetected_s > 0,
                  "a finite number > 0")
+        _require(self, "min_detected_share", _finite(self.min_detected_share) and 0 <= self.min_detected_share <= 1,
+                 "in [0, 1]")
+        _require(self, "share_window_frames", isinstance(self.share_window_frames, int) and self.share_window_frames >= 1,
+                 "an int >= 1")
         _require(self, "max_coast_frames", isinstance(self.max_coast_frames, int)
                  and self.max_coast_frames >= 1, "an int >= 1")
         _require(self, "duplicate_containment", _finite(self.duplicate_containment) and self.duplicate_containment > 0,

@@ -71,10 +71,13 @@ ClaimFn = Callable[[np.ndarray], int | None]
 
 
 def next_state(state: TrackState, measured: bool, hits: int, age_frames: int, misses: int,
-               coast_s: float, outside: bool, config: TrackerConfig, undetected_s: float = 0.0) -> TrackState:
+               coast_s: float, outside: bool, config: TrackerConfig, undetected_s: float = 0.0,
+               detected_share: float = 1.0) -> TrackState:
     """The lifecycle rule, after this frame's counters were updated; ``undetected_s`` is the
-    time since a detection (not a search) last measured the track."""
-    if state is TrackState.REMOVED or outside or undetected_s > config.max_undetected_s + 1e-9:
+    time since a detection (not a search) last measured the track, ``detected_share`` the
+    share of its last ``share_window_frames`` frames with one (1 while it is younger)."""
+    if state is TrackState.REMOVED or outside or undetected_s > config.max_undetected_s + 1e-9 \
+            or detected_share < config.min_detected_share:
         return TrackState.REMOVED
     if state is TrackState.TENTATIVE:
         if hits >= config.confirm_hits:
@@ -103,6 +106,7 @@ class _Entry:
     searched: bool = False
     measured: tuple[float, float, float, float] | None = None
     undetected_s: float = 0.0
+    detected: tuple[bool, ...] = ()
 
     def view(self, window: int) -> Track:
         return Track(self.id, self.state, tuple(float(v) for v in self.filt.xywh_px),
@@ -163,7 +167,9 @@ class Tracker:
         self._ids = ids if ids is not None else itertools.count(1)
         self._entries: list[_Entry] = []
         self.removed: tuple[Track, ...] = ()  # tracks removed by the last update, final state REMOVED
-        self.duplicates: tuple[Track, ...] = ()  # tracks dropped by the last update as another's duplicate
+        # Tracks the last update removed as another's duplicate or as rarely detected: unlike
+        # ``removed`` ones they are not worth re-capturing (their models are discarded).
+        self.dropped: tuple[Track, ...] = ()
 
     def update(self, detections: Detections, h_prev_to_cur: np.ndarray | None, dt_s: float,
                image_size: tuple[int, int], search: SearchFn | None = None,
@@ -186,7 +192,7 @@ class Tracker:
         boxes = np.array([e.filt.xywh_px for e in self._entries]).reshape(-1, 4)
         assoc = associate(det, boxes, cfg.association)
 
-        live, removed = [], []
+        live, removed, dropped = [], [], []
         for e, act, j in zip(self._entries, assoc.track_action, assoc.track_det):
             e.action, e.searched = TrackAction(act), False
             box = det[j] if e.action in _MEASURING else None
@@ -211,17 +217,25 @@ class Tracker:
             e.recent = (e.recent + (measured,))[-win:]
             outside = _outside(e.filt.xywh_px, image_size, cfg.exit_margin_px)
             e.undetected_s = 0.0 if measured and not e.searched else e.undetected_s + float(dt_s)
-            e.state = next_state(e.state, measured, e.hits, e.age, e.misses, e.coast_s, outside, cfg, e.undetected_s)
+            e.detected = (e.detected + (measured and not e.searched,))[-cfg.share_window_frames:]
+            share = sum(e.detected) / len(e.detected) if len(e.detected) >= cfg.share_window_frames else 1.0
+            e.state = next_state(e.state, measured, e.hits, e.age, e.misses, e.coast_s, outside, cfg, e.undetected_s,
+                                 share)
             if e.state is TrackState.TENTATIVE and box is not None and claim is not None:
                 # Not yet published: a lost target may still claim it (its first detection
                 # may have been a fragment the lost model did not recognise).
                 old = claim(box)
                 if old is not None:
                     e.id, e.state, e.hits = int(old), TrackState.CONFIRMED, max(e.hits, cfg.confirm_hits)
-            (removed if e.state is TrackState.REMOVED else live).append(e)
+            if e.state is TrackState.REMOVED:
+                # Rarely detected: most likely never a vehicle (parallax), so not worth re-capturing.
+                (dropped if share < cfg.min_detected_share else removed).append(e)
+            else:
+                live.append(e)
         live, dup = _drop_duplicates(live, cfg.duplicate_containment)
         for e in dup:
             e.state = TrackState.REMOVED
+        dropped += dup
 
         first = TrackState.CONFIRMED if cfg.confirm_hits <= 1 else TrackState.TENTATIVE
         for j in assoc.new_dets:
@@ -234,7 +248,7 @@ class Tracker:
                 live.append(entry)
         self._entries = sorted(live, key=lambda e: e.id)
         self.removed = tuple(e.view(win) for e in removed)
-        self.duplicates = tuple(e.view(win) for e in dup)
+        self.dropped = tuple(e.view(win) for e in dropped)
         return self.tracks
 
     def _restored(self, track_id: int, xywh_px: np.ndarray, searched: bool) -> _Entry:

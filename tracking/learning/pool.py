@@ -146,11 +146,11 @@ class ModelPool:
     # ------------------------------------------------------------------ learning and loss
 
     def update(self, grey: np.ndarray, tracks: tuple[Track, ...], removed: tuple[Track, ...],
-               t_ns: int, duplicates: tuple[Track, ...] = ()) -> dict[int, LearnReport]:
+               t_ns: int, dropped: tuple[Track, ...] = ()) -> dict[int, LearnReport]:
         """Births, one P-N lesson per "Object" track, and loss; returns the lessons by track ID.
 
-        ``removed`` tracks' models become lost; ``duplicates``' models are discarded."""
-        for t in duplicates:
+        ``removed`` tracks' models become lost; ``dropped`` ones' are discarded."""
+        for t in dropped:
             self.models.pop(t.id, None)
         for t in removed:
             model = self.models.pop(t.id, None)
