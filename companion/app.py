@@ -529,13 +529,19 @@ class App:
 
     ``source`` injects an opened :class:`Source` instead of ``config.source``'s; ``scenario``
     injects the scenario a ``sim:`` source renders (otherwise built from the URI);
-    ``observer`` is called on the loop thread after every processed frame.
+    ``observer`` is called on the loop thread after every processed frame. ``recorder`` (a
+    :class:`logs.recorder.FlightRecorder`, not yet opened) records the flight: the app opens it
+    with the run's metadata, feeds it every frame, telemetry sample and MAVLink frame, and
+    closes it; the pipeline then sees each frame as recorded (decoded JPEG) so replay is exact.
     """
 
     def __init__(self, config: AppConfig, *, clock: Callable[[], float] = time.monotonic, out: TextIO | None = None,
                  source: Source | None = None, scenario=None, observer: Callable[[FrameReport], None] | None = None,
-                 stop_event: threading.Event | None = None) -> None:
+                 stop_event: threading.Event | None = None, recorder=None) -> None:
         self.config = config
+        self._recorder = recorder
+        self._coded = None  # logs.recorder.CodedFrames over an offline source while recording
+        self._diag_at_s = clock()
         self._clock = clock
         self._out = out if out is not None else sys.stderr
         self._injected_source = source
@@ -609,6 +615,8 @@ class App:
 
     def _on_telemetry(self, sample: Telemetry) -> None:
         self._buffer.add(sample)
+        if self._recorder is not None:
+            self._recorder.record_telemetry(sample)
 
     # ------------------------------------------------------------------ opening
 
@@ -642,13 +650,24 @@ class App:
         if (cam.width_px, cam.height_px) != info.size_px:
             cam = cam.scaled(*info.size_px)
         self.camera_model = cam
+        rec = self._recorder
+        if rec is not None:
+            from logs.recorder import flight_metadata
+
+            rec.open(flight_metadata(info, cfg.pipeline, rec.config, app_config=cfg, camera=cam))
         live = info.kind == "sim-telemetry" or info.kind in _LIVE_KINDS
         self._local_clock = info.kind == "sim-telemetry" or (info.kind in _LIVE_KINDS and self._clock is time.monotonic)
         if cfg.mavlink:
             link = dataclasses.replace(cfg.link, resolution_h_px=info.size_px[0], resolution_v_px=info.size_px[1])
-            self.camera = MavlinkCamera(link, list(cfg.mavlink), on_command=self._on_command, on_telemetry=self._on_telemetry, clock=self._clock)
+            self.camera = MavlinkCamera(link, list(cfg.mavlink), on_command=self._on_command, on_telemetry=self._on_telemetry, clock=self._clock,
+                                        tap=rec.record_mavlink if rec is not None and rec.opened else None)
             self.camera.start()  # EndpointError/OSError: run() reports it and closes the source
         if not live:
+            if rec is not None and rec.opened:
+                from logs.recorder import CodedFrames
+
+                self._coded = CodedFrames(src, rec.config.jpeg_quality)
+                return self._coded
             return iter(src)
         self._slot = LatestFrame()
         self._capture = threading.Thread(target=self._capture_loop, args=(src,), name="capture", daemon=True)
@@ -658,9 +677,12 @@ class App:
     def _capture_loop(self, src: Source) -> None:
         slot = self._slot
         assert slot is not None
+        rec = self._recorder if self._recorder is not None and self._recorder.opened else None
+        if rec is not None:
+            from logs.recorder import code_frame
         try:
             for frame in src:
-                slot.put(frame)
+                slot.put(code_frame(frame, rec.config.jpeg_quality) if rec is not None else frame)  # type: ignore[arg-type]
                 if self._stop.is_set():
                     break
         except Exception as e:  # a failing camera ends the run, with its reason
@@ -673,6 +695,8 @@ class App:
         self._stop.set()
         if self._capture is not None:
             self._capture.join(5.0)
+        if self._coded is not None:
+            self._coded.close()
         src = self._source
         if src is not None:
             try:
@@ -682,6 +706,12 @@ class App:
         if self.camera is not None:
             self.camera.set_target(None)
             self.camera.stop()
+        if self._recorder is not None and self._recorder.opened:
+            self._diagnostics(force=True)
+            st = self._recorder.close()
+            drops = f", {sum(st.dropped.values())} items dropped ({', '.join(f'{k} {v}' for k, v in sorted(st.dropped.items()))})" if st.dropped else ""
+            print(f"companion: flight recorded to {st.path} ({st.bytes_written / 1e6:.1f} MB{drops})"
+                  + (f"; {st.error}" if st.error else ""), file=self._out, flush=True)
 
     # ------------------------------------------------------------------ the loop
 
@@ -727,6 +757,7 @@ class App:
                         continue
                 self._process(frame)
                 self._progress()
+                self._diagnostics()
                 if cfg.max_frames is not None and self._n_done >= cfg.max_frames:
                     break
         finally:
@@ -759,7 +790,8 @@ class App:
         a = self._buffer.state_at(self._prev_t_s, now_s)
         return prior_between(a, b, cam, self.config.telemetry.prior_confident), b.state
 
-    def _process(self, frame: Frame) -> None:
+    def _process(self, item: Frame | tuple[Frame, bytes]) -> None:
+        frame, jpeg = item if isinstance(item, tuple) else (item, None)
         now = self._clock()
         t_s = frame.t_ns / 1e9
         self._size = (frame.image_bgr.shape[1], frame.image_bgr.shape[0])
@@ -775,9 +807,11 @@ class App:
             status = self._status(sel, state, now)
         except Exception as e:  # the policy: a vision fault costs this frame, never the process
             self._vision_error(e, now, t_s)
+            self._record(frame, jpeg, None, None, None, None, now, f"{type(e).__name__}: {e}"[:200])
             return
         if self.camera is not None:
             self.camera.set_target(status)
+        self._record(frame, jpeg, result, prior, sel, status, now)
         confirmed = [t for t in result.tracks if t.state in _PUBLISHED]
         with self._lock:
             self._n_done += 1
@@ -790,6 +824,46 @@ class App:
                 self._observer(FrameReport(frame, result, sel, status, prior))
             except Exception:
                 log.exception("frame observer failed")
+
+    def _record(self, frame: Frame, jpeg: bytes | None, result: StepResult | None, prior: PriorStatus | None, sel: Selection | None,
+                status: TargetStatus | None, now_s: float, error: str | None = None) -> None:
+        rec = self._recorder
+        if rec is None or not rec.opened:
+            return
+        from logs.recorder import FrameRecord
+
+        truth = None
+        if self.sim_camera is not None:
+            got = self.sim_camera.truth(frame.index)
+            truth = got[1] if got is not None else None
+        elif self._source is not None and getattr(self._source, "truth", None) is not None:
+            truth = self._source.truth(frame.index)
+        fix = None
+        if status is not None and status.has_geo and sel is not None and sel.track is not None:
+            fix = (status.lat_deg, status.lon_deg, status.alt_amsl_m if status.alt_amsl_m is not None else 0.0, status.h_acc_m)
+        latency = (now_s - frame.t_ns / 1e9) * 1e3 if self._local_clock else None
+        if result is not None:
+            latency = (latency or 0.0) + result.timings_ms["total"]
+        rec.record_frame(FrameRecord(
+            frame.index, frame.t_ns, self._size, jpeg, result, prior.prior if prior is not None else None,
+            prior.why.value if prior is not None else "", latency,
+            sel.track.id if sel is not None and sel.track is not None else None, sel.state.value if sel is not None else "",
+            fix, truth, error))
+
+    def _diagnostics(self, force: bool = False) -> None:
+        """Once a second: loop, drop, timing and link figures into ``/diagnostics``."""
+        rec = self._recorder
+        now = self._clock()
+        if rec is None or not rec.opened or (not force and now - self._diag_at_s < 1.0):
+            return
+        self._diag_at_s = now
+        s = self.stats()
+        cam = self.camera
+        links = [dataclasses.asdict(x) for x in cam.link_stats()] if cam is not None else []
+        rec.record_diagnostics({"frames_in": s.frames_in, "frames_processed": s.frames_processed, "frames_dropped": s.frames_dropped,
+                                "vision_errors": s.vision_errors, "last_error": s.last_error, "fps": s.fps, "link_state": s.link_state,
+                                "prior": s.prior, "telemetry_rejected": s.telemetry_rejected, "messages_in": s.messages_in,
+                                "messages_out": s.messages_out, "links": links, "target_id": s.target_id, "target_state": s.target_state.value})
 
     def _vision_error(self, e: Exception, now_s: float, t_s: float) -> None:
         log.exception("frame processing failed")
@@ -853,6 +927,8 @@ class App:
             self._progress_at = (now, self._n_done)
         target = f"#{s.target_id} {s.target_state.value}" if s.target_id is not None else "none"
         errs = f" | errors {s.vision_errors}" if s.vision_errors else ""
+        if self._recorder is not None and self._recorder.error:
+            errs += " | recording stopped"
         print(f"companion {s.elapsed_s:6.1f} s | {s.fps:5.1f} fps | frames {s.frames_processed} dropped {s.frames_dropped} | "
               f"tracks {s.tracks_confirmed} | target {target} | autopilot {s.link_state} | prior {s.last_prior}{errs}",
               file=self._out, flush=True)
@@ -882,14 +958,14 @@ class _Signals:
 
 def run_app(config: AppConfig, *, clock: Callable[[], float] = time.monotonic, out: TextIO | None = None,
             stop_event: threading.Event | None = None, install_signal_handlers: bool = True, source: Source | None = None,
-            observer: Callable[[FrameReport], None] | None = None) -> int:
+            observer: Callable[[FrameReport], None] | None = None, recorder=None) -> int:
     """Run the companion with ``config``; returns the exit code.
 
     0 done (end of source, ``max_frames``, SIGTERM or ``stop_event``), 1 the source failed while
     running, 2 the source or a MAVLink endpoint could not be opened (one line on ``out``, default
     stderr), 130 SIGINT. Signal handlers are installed only on the main thread.
     """
-    app = App(config, clock=clock, out=out, source=source, observer=observer, stop_event=stop_event)
+    app = App(config, clock=clock, out=out, source=source, observer=observer, stop_event=stop_event, recorder=recorder)
     with _Signals(app, install_signal_handlers):
         return app.run()
 
@@ -898,7 +974,7 @@ def run_builtin_demo(scenario: str = "pan-convoy", *, seed: int = 0, n_frames: i
                      gcs_endpoint: str = "udpin:127.0.0.1:0", selection: SelectionPolicy = SelectionPolicy.FIRST,
                      out: TextIO | None = None, stop_event: threading.Event | None = None,
                      install_signal_handlers: bool = True, link: CameraLinkConfig | None = None,
-                     no_telemetry_timeout_s: float = 15.0) -> int:
+                     no_telemetry_timeout_s: float = 15.0, recorder=None) -> int:
     """Fly a scenario with a simulated ArduPilot over real sockets and run the companion on it.
 
     The vehicle (:class:`sitl.vehicle.SimVehicle`) listens on TCP for the camera and on
@@ -957,7 +1033,7 @@ def run_builtin_demo(scenario: str = "pan-convoy", *, seed: int = 0, n_frames: i
         tn, te = truth.centre_ne_m[i]  # type: ignore[attr-defined]
         errors_m.append(math.hypot(float(n) - tn, float(e) - te))
 
-    app = App(cfg, out=out, scenario=sc, observer=observe, stop_event=stop)
+    app = App(cfg, out=out, scenario=sc, observer=observe, stop_event=stop, recorder=recorder)
     app_box.append(app)
 
     def watchdog() -> None:  # a vehicle that never talks must not hang the demo

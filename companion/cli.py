@@ -2,7 +2,7 @@
 
 ``companion`` runs the main job (with no ``--source``: the built-in simulated flight);
 ``companion sim export`` writes a simulated scenario to files; ``companion sim list`` names
-the scenarios. Errors in options or inputs are one clear line on stderr, never a traceback.
+the scenarios; ``companion review|replay|log`` work on flight records (``companion/cli_logs.py``). Errors in options or inputs are one clear line on stderr, never a traceback.
 
 Exit codes: 0 success, 1 runtime failure, 2 bad usage or input, 130 interrupted.
 """
@@ -57,8 +57,8 @@ def _build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--source",
         default=None,
-        help="where frames come from: file:VIDEO, images:DIR or images:DIR/%%06d.jpg[?fps=N], sim:SCENARIO[?seed=N] "
-        "(default: the built-in simulated flight, sim:pan-convoy)",
+        help="where frames come from: file:VIDEO, images:DIR or images:DIR/%%06d.jpg[?fps=N], sim:SCENARIO[?seed=N], "
+        "mcap:FLIGHT.mcap (= companion replay FLIGHT.mcap) (default: the built-in simulated flight, sim:pan-convoy)",
     )
     p.add_argument("--max-frames", type=_positive_int, default=None, metavar="N", help="stop after N frames")
     p.add_argument(
@@ -75,7 +75,11 @@ def _build_parser() -> argparse.ArgumentParser:
         "--tracks-out", type=Path, default=None, metavar="FILE",
         help="write confirmed tracks as MOTChallenge CSV (frame,id,x,y,w,h,conf,-1,-1,-1; frame 1-based in source order)",
     )
+    from companion import cli_logs
+
+    cli_logs.add_log_options(p, _int_at_least)
     sub = p.add_subparsers(dest="command", metavar="COMMAND")
+    cli_logs.add_commands(sub)
 
     sim = sub.add_parser("sim", help="simulated aerial world: list and export scenarios, run a simulated vehicle")
     simsub = sim.add_subparsers(dest="sim_command", metavar="SIM_COMMAND", required=True)
@@ -122,26 +126,38 @@ def _cmd_run(args: argparse.Namespace) -> int:
     """No source: the built-in vehicle and flight over MAVLink on 127.0.0.1 (``--offline-demo``:
     the scripted flight without MAVLink); ``--mavlink``: the real-time companion; otherwise
     offline tracking of the source."""
+    from companion import cli_logs
     from companion.run import run_offline, run_sim_demo
     from companion.sources import SourceError, parse_resize
 
     try:
         resize = parse_resize(args.resize)
+        if args.source is not None and args.source.startswith("mcap:") and not args.mavlink and args.log is None:
+            args.command, args.flight, args.config, args.json = "replay", Path(args.source[5:]), None, False
+            return cli_logs.run_command(args)
+        recorder = cli_logs.make_recorder(args)
         if args.mavlink:
             from companion.app import AppConfig, run_app
 
             cfg = AppConfig(source=args.source or "sim:pan-convoy", mavlink=tuple(args.mavlink), resize=resize, max_frames=args.max_frames)
-            return run_app(cfg)
+            return run_app(cfg, recorder=recorder)
         if args.source is None and not args.offline_demo and args.tracks_out is None and resize is None:
             from companion.app import run_builtin_demo
 
             n = args.max_frames
-            return run_builtin_demo("pan-convoy", n_frames=n)
-        if args.source is None or (args.source.startswith("sim:") and args.tracks_out is None and resize is None):
+            return run_builtin_demo("pan-convoy", n_frames=n, recorder=recorder)
+        if recorder is None and (args.source is None or (args.source.startswith("sim:") and args.tracks_out is None and resize is None)):
             return run_sim_demo(args.source or "sim:pan-convoy", max_frames=args.max_frames)
-        return run_offline(args.source, resize=resize, max_frames=args.max_frames, tracks_out=args.tracks_out)
+        return run_offline(args.source or "sim:pan-convoy", resize=resize, max_frames=args.max_frames, tracks_out=args.tracks_out,
+                           recorder=recorder)
     except SourceError as e:
         raise UsageError(f"companion: {e}") from None
+
+
+def cli_logs_commands() -> tuple[str, ...]:
+    from companion.cli_logs import COMMANDS
+
+    return COMMANDS
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -154,6 +170,10 @@ def main(argv: list[str] | None = None) -> int:
         args = _build_parser().parse_args(argv)
         if args.command == "sim":
             return {"export": _cmd_sim_export, "list": _cmd_sim_list}[args.sim_command](args)
+        if args.command in cli_logs_commands():
+            from companion.cli_logs import run_command
+
+            return run_command(args)
         return _cmd_run(args)
     except UsageError as e:
         print(str(e), file=sys.stderr)

@@ -106,11 +106,15 @@ def run_offline(
     max_frames: int | None = None,
     tracks_out=None,
     out=sys.stdout,
+    recorder=None,
 ) -> int:
     """Run the pipeline over a source as fast as it goes; write confirmed tracks as MOTChallenge.
 
     Frame numbers are 1-based in source order and boxes are in the delivered (resized) frame's
-    pixels. Tracks are written frame by frame, so an interrupted run keeps what it did.
+    pixels. Tracks are written frame by frame, so an interrupted run keeps what it did. With a
+    ``recorder`` (:class:`logs.recorder.FlightRecorder`) the flight is recorded and the pipeline
+    sees each frame as the record holds it (see :func:`logs.recorder.pipeline_image`); a
+    ``mcap:`` source replays with its recorded telemetry priors.
     """
     from companion.sources import open_source
     from logs.mot import MotTrackWriter
@@ -122,26 +126,56 @@ def run_offline(
     t0 = time.monotonic()
     n = 0
     ids: set[int] = set()
+    coded = None
     try:
         with open_source(uri, resize=resize) as src:
             total = src.info.n_frames or 0
             total = min(total, max_frames) if max_frames and total else (max_frames or total)
             progress = Progress(f"tracking {uri}", total) if total else None
-            for frame in src:
+            frames = iter(src)
+            if recorder is not None:
+                from logs.recorder import CodedFrames, flight_metadata
+
+                if recorder.open(flight_metadata(src.info, pipeline.config, recorder.config)):
+                    coded = frames = CodedFrames(src, recorder.config.jpeg_quality)
+            diag_at = time.monotonic()
+            for item in frames:
+                frame, jpeg = item if isinstance(item, tuple) else (item, None)
                 if max_frames is not None and n >= max_frames:
                     break
-                res = pipeline.step(frame)
+                prior = src.prior(frame.index) if src.prior is not None else None
+                res = pipeline.step(frame, prior)
                 shown = [(t.id, t.xywh_px, t.confidence) for t in published(res.tracks)]
                 ids.update(t[0] for t in shown)
                 if writer is not None:
                     writer.write_frame(frame.index + 1, shown)
+                if coded is not None:
+                    from logs.recorder import FrameRecord
+
+                    truth = src.truth(frame.index) if src.truth is not None else None
+                    recorder.record_frame(FrameRecord(frame.index, frame.t_ns, src.info.size_px, jpeg, res, prior,
+                                                      latency_ms=res.timings_ms["total"], truth=truth))
+                    if time.monotonic() - diag_at >= 1.0:
+                        diag_at = time.monotonic()
+                        recorder.record_diagnostics({"frames_in": n + 1, "frames_processed": n + 1, "frames_dropped": 0,
+                                                     "vision_errors": 0, "link_state": "off"})
                 n += 1
                 if progress is not None:
                     progress.update(n)
     finally:
+        if coded is not None:
+            coded.close()
         if writer is not None:
             writer.close()
+        if recorder is not None and recorder.opened:
+            recorder.record_diagnostics({"frames_in": n, "frames_processed": n, "frames_dropped": 0, "vision_errors": 0, "link_state": "off"})
+            recorder.close()
     dt = time.monotonic() - t0
     where = f"; tracks written to {tracks_out} ({writer.rows} rows)" if writer is not None else ""
+    if recorder is not None and recorder.path is not None:
+        st = recorder.stats()
+        where += f"; flight recorded to {st.path} ({st.bytes_written / 1e6:.1f} MB" + (f", {sum(st.dropped.values())} items dropped" if st.dropped else "") + ")"
+        if st.error:
+            where += f"; {st.error}"
     print(f"{uri}: {n} frames in {dt:.1f} s ({n / max(dt, 1e-9):.0f} fps), {len(ids)} confirmed targets{where}", file=out)
     return 0

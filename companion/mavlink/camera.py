@@ -705,6 +705,7 @@ class MavlinkCamera:
     telemetry to ``on_telemetry`` if given, else to the bounded :attr:`telemetry` queue (the
     oldest sample is dropped when the app falls behind). Callbacks run on link threads: keep
     them short. Replies go to the link a command came from; status streams to every link.
+    ``tap`` is handed to every :class:`Link` (raw frames in and out, for the flight recorder).
     """
 
     def __init__(
@@ -716,6 +717,7 @@ class MavlinkCamera:
         on_telemetry: Callable[[Telemetry], None] | None = None,
         clock: Callable[[], float] = time.monotonic,
         wall_clock: Callable[[], float] = time.time,
+        tap: Callable[[str, int, bytes, float, object], None] | None = None,
     ) -> None:
         if not endpoints:
             raise ValueError("MavlinkCamera: need at least one endpoint")
@@ -737,6 +739,7 @@ class MavlinkCamera:
                 wall_clock=wall_clock,
                 signing_key=sig.key if sig is not None else None,
                 accept_unsigned=(lambda msg_id, s=sig: s.accept_unsigned_telemetry and msg_id not in _COMMAND_IDS) if sig is not None else None,
+                tap=tap,
             )
             for i, url in enumerate(endpoints)
         ]

@@ -546,7 +546,9 @@ class Link:
     With ``signing_key`` set, outgoing messages are signed and incoming ones are checked;
     ``accept_unsigned(msg_id)`` decides which unsigned (or badly signed) messages still pass.
     Garbage is counted, never raised; a handler that raises is counted and logged, because a
-    bug in one message's handling must not stop the link.
+    bug in one message's handling must not stop the link. ``tap(direction, index, frame, t_s,
+    msg)`` sees the raw bytes of every good frame in (``"in"``) and every frame sent (``"out"``,
+    ``msg`` None for forwarded frames): the flight recorder's ``/mavlink/*`` topics.
     """
 
     def __init__(
@@ -561,8 +563,10 @@ class Link:
         wall_clock: Callable[[], float] = time.time,
         signing_key: bytes | None = None,
         accept_unsigned: Callable[[int], bool] | None = None,
+        tap: Callable[[str, int, bytes, float, object], None] | None = None,
     ) -> None:
         self.endpoint = parse_endpoint(url)
+        self._tap = tap
         self.index = index
         self._src = (src_system, src_component)
         self._on_message = on_message
@@ -645,17 +649,29 @@ class Link:
                 log.warning("cannot pack %s: %s", msg.get_type(), e)
                 return False
             mav.seq = (mav.seq + 1) % 256
-        return self.send_raw(bytes(buf))
+        return self._write(bytes(buf), msg)
 
     def send_raw(self, buf: bytes) -> bool:
         """Write already framed bytes (routing forwards frames unchanged, signatures intact)."""
+        return self._write(buf, None)
+
+    def _write(self, buf: bytes, msg: MAVLinkMessage | None) -> bool:
         t = self._transport
         if t is None:
             return False
         n = t.send(buf)
         if n:
             self._count(messages_out=1, bytes_out=len(buf))
+            self._tapped("out", buf, msg)
         return n > 0
+
+    def _tapped(self, direction: str, buf: bytes, msg: MAVLinkMessage | None, t_s: float | None = None) -> None:
+        if self._tap is None:
+            return
+        try:
+            self._tap(direction, self.index, bytes(buf), self._clock() if t_s is None else t_s, msg)
+        except Exception:  # recording must never break the link
+            log.exception("MAVLink tap failed")
 
     # ------------------------------------------------------------------ receiving
 
@@ -715,6 +731,7 @@ class Link:
             with self._stats_lock:
                 self._n["messages_in"] += 1
                 self._last_heard_s = rx_s
+            self._tapped("in", m.get_msgbuf(), m, rx_s)
             try:
                 self._on_message(self, m, rx_s)
             except Exception:

@@ -1,4 +1,5 @@
-"""Frame sources opened by URI: ``file:PATH``, ``images:DIR`` or ``images:DIR/%06d.jpg``, ``sim:SCENARIO``.
+"""Frame sources opened by URI: ``file:PATH``, ``images:DIR`` or ``images:DIR/%06d.jpg``, ``sim:SCENARIO``,
+``mcap:FLIGHT.mcap`` (a recorded flight's frames, as its pipeline saw them).
 
 Every source yields :class:`tracking.types.Frame` values in source order with a capture time
 (``t_ns``, the source's own monotonic clock: container timestamps for video, index / fps for
@@ -58,12 +59,18 @@ def parse_resize(text: str | None) -> tuple[int, int] | None:
 
 
 class Source:
-    """An iterable of Frames with :attr:`info`; use as a context manager to release it."""
+    """An iterable of Frames with :attr:`info`; use as a context manager to release it.
 
-    def __init__(self, info: SourceInfo, frames: Iterator[Frame], close=lambda: None) -> None:
+    ``truth(index)`` (simulated sources) gives a delivered frame's ground truth;
+    ``prior(index)`` (recorded flights) the telemetry homography prior it was tracked with.
+    """
+
+    def __init__(self, info: SourceInfo, frames: Iterator[Frame], close=lambda: None, truth=None, prior=None) -> None:
         self.info = info
         self._frames = frames
         self._close = close
+        self.truth = truth
+        self.prior = prior
 
     def __iter__(self) -> Iterator[Frame]:
         return self._frames
@@ -186,13 +193,29 @@ def _open_sim(uri: str, body: str, size: tuple[int, int] | None) -> Source:
     sim = Simulator(build(name, seed=seed, n_frames=n))
     sc = sim.scenario
     out_size = size or (sc.width_px, sc.height_px)
+    truths: dict[int, object] = {}
 
     def frames() -> Iterator[Frame]:
         for k in range(sc.n_frames):
             f = sim.render(k)
+            truths.pop(k - 64, None)  # the recent frames only (a consumer may read a few ahead)
+            truths[k] = f.truth if size is None or size == (sc.width_px, sc.height_px) else None  # scenario pixels
             yield Frame(k, f.t_ns, _resized(f.image_bgr, size))
 
-    return Source(SourceInfo(uri, "sim", sc.fps, sc.n_frames, out_size), frames())
+    return Source(SourceInfo(uri, "sim", sc.fps, sc.n_frames, out_size), frames(), truth=truths.get)
+
+
+def _open_mcap(uri: str, body: str, size: tuple[int, int] | None) -> Source:
+    from logs.reader import FlightError
+    from logs.replay import open_recorded
+
+    if size is not None:
+        raise SourceError(uri, "a recorded flight replays at its recorded size; drop --resize")
+    try:
+        rec = open_recorded(Path(body))
+    except FlightError as e:
+        raise SourceError(uri, e.reason) from None
+    return Source(SourceInfo(uri, "mcap", rec.fps, rec.n_frames, rec.size_px), rec.frames(), prior=rec.prior)
 
 
 def open_source(uri: str, resize: tuple[int, int] | None = None) -> Source:
@@ -200,7 +223,7 @@ def open_source(uri: str, resize: tuple[int, int] | None = None) -> Source:
     scheme, sep, body = uri.partition(":")
     if not sep or not body:
         raise SourceError(uri, "expected SCHEME:WHAT, e.g. file:video.mp4, images:DIR, sim:pan-convoy")
-    openers = {"file": _open_file, "images": _open_images, "sim": _open_sim}
+    openers = {"file": _open_file, "images": _open_images, "sim": _open_sim, "mcap": _open_mcap}
     if scheme not in openers:
         raise SourceError(uri, f"unknown scheme {scheme!r}; supported: {', '.join(openers)}")
     return openers[scheme](uri, os.path.expanduser(body) if scheme != "sim" else body, resize)
