@@ -654,6 +654,8 @@ class App:
         if rec is not None:
             from logs.recorder import flight_metadata
 
+            if rec.out is None:
+                rec.out = self._out
             rec.open(flight_metadata(info, cfg.pipeline, rec.config, app_config=cfg, camera=cam))
         live = info.kind == "sim-telemetry" or info.kind in _LIVE_KINDS
         self._local_clock = info.kind == "sim-telemetry" or (info.kind in _LIVE_KINDS and self._clock is time.monotonic)

@@ -166,9 +166,18 @@ class CodedFrames:
         self._thread.join(2.0)
 
 
-def code_frame(frame: Frame, quality: int) -> tuple[Frame, bytes]:
-    """One frame through the recorder's codec: (the pipeline's frame, the JPEG to record)."""
-    jpeg = encode_jpeg(frame.image_bgr, quality)
+def code_frame(frame: Frame, quality: int) -> tuple[Frame, bytes | None]:
+    """One frame through the recorder's codec: (the pipeline's frame, the JPEG to record).
+
+    An image JPEG cannot hold (e.g. 4 channels) passes through uncoded: the pipeline then
+    judges it as it would unrecorded (a vision error), and the record keeps no image."""
+    img = frame.image_bgr
+    if not (img.ndim == 2 or (img.ndim == 3 and img.shape[2] == 3)):
+        return frame, None
+    try:
+        jpeg = encode_jpeg(img, quality)
+    except (cv2.error, ValueError):
+        return frame, None
     return Frame(frame.index, frame.t_ns, pipeline_image(jpeg)), jpeg
 
 
@@ -245,7 +254,7 @@ class FlightRecorder:
         self._path_override = Path(path) if path is not None else None
         self.path: Path | None = None
         self._clock, self._wall = clock, wall_clock
-        self._out = out
+        self.out = out  # where the one error line goes (the app points it at its own output)
         self._cond = threading.Condition()
         self._items: deque[tuple[str, str, int, Any]] = deque()
         self._queued = 0
@@ -377,7 +386,7 @@ class FlightRecorder:
             if n:
                 self._dropped["after_error"] += n
         log.error(msg)
-        print(f"companion: {msg}; tracking and MAVLink continue", file=self._out if self._out is not None else sys.stderr, flush=True)
+        print(f"companion: {msg}; tracking and MAVLink continue", file=self.out if self.out is not None else sys.stderr, flush=True)
         f, self._file, self._writer = self._file, None, None
         if f is not None:
             try:

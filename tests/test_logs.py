@@ -1,0 +1,386 @@
+"""The flight record: round trip of every topic, cut files, recovery, replay, review, full disk.
+
+Two real flights are recorded once per module: an offline simulated one (ground truth in the
+record) and the built-in real-time demo over MAVLink on 127.0.0.1 (telemetry, raw MAVLink,
+fixes). Everything is read back with the MCAP reader and checked against what produced it.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import json
+import os
+import shutil
+import socket
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from mcap.reader import make_reader
+
+from companion.app import App, AppConfig, run_builtin_demo
+from companion.cli import main
+from companion.mavlink.dialect import new_mavlink
+from companion.run import run_offline
+from companion.sources import Source, SourceInfo, open_source
+from logs import schemas as S
+from logs.configio import from_dict, to_dict
+from logs.reader import FlightReader, read_flight, recover
+from logs.recorder import FlightRecorder, FrameRecord, RecorderConfig, pipeline_image
+from logs.replay import replay
+from logs.review import review_flight
+from tracking.pipeline import PipelineConfig
+from tracking.tracker import Track, TrackState
+from tracking.types import Frame
+
+ROOT = Path(__file__).resolve().parent.parent
+SIM_URI = "sim:pan-convoy?frames=110"
+
+
+@pytest.fixture(scope="module")
+def offline_flight(tmp_path_factory) -> Path:
+    d = tmp_path_factory.mktemp("offline")
+    rec = FlightRecorder(RecorderConfig(out_dir=d))
+    assert run_offline(SIM_URI, recorder=rec, tracks_out=d / "live.csv", out=io.StringIO()) == 0
+    assert rec.error is None and rec.path is not None and rec.path.parent == d
+    return rec.path
+
+
+@pytest.fixture(scope="module")
+def live_flight(tmp_path_factory) -> Path:
+    d = tmp_path_factory.mktemp("live")
+    rec = FlightRecorder(RecorderConfig(out_dir=d))
+    assert run_builtin_demo("pan-convoy", n_frames=130, out=io.StringIO(), install_signal_handlers=False, recorder=rec) == 0
+    assert rec.error is None
+    return rec.path
+
+
+# --------------------------------------------------------------------------- configs
+
+
+def test_configs_round_trip_through_dicts_generically() -> None:
+    cfg = PipelineConfig()
+    cfg2 = replace(cfg, detect=replace(cfg.detect, eps_px=25.0), tracker=replace(cfg.tracker, kalman=replace(cfg.tracker.kalman, size_alpha=0.5)))
+    for c in (cfg, cfg2):
+        assert from_dict(PipelineConfig, json.loads(json.dumps(to_dict(c)))) == c
+    app = AppConfig(source="sim:orbit", mavlink=("udpin:127.0.0.1:0",), resize=(320, 240))
+    assert from_dict(AppConfig, json.loads(json.dumps(to_dict(app)))) == app
+    with pytest.raises(ValueError, match=r"PipelineConfig.detect: unknown field\(s\) bogus"):
+        from_dict(PipelineConfig, {"detect": {"bogus": 1}})
+    with pytest.raises(ValueError, match="eps_px"):
+        from_dict(PipelineConfig, {"detect": {"eps_px": "wide"}})
+
+
+def test_recorder_config_names_the_bad_field() -> None:
+    with pytest.raises(ValueError, match=r"RecorderConfig.flush_interval_s must be in \[0.01, 1\] s"):
+        RecorderConfig(flush_interval_s=2.0)
+    with pytest.raises(ValueError, match="RecorderConfig.jpeg_quality"):
+        RecorderConfig(jpeg_quality=0)
+
+
+# --------------------------------------------------------------------------- round trip
+
+
+_box = st.tuples(*[st.floats(-1e4, 1e4, allow_nan=False, width=64)] * 4)
+
+
+@settings(max_examples=15, deadline=None)
+@given(st.lists(st.lists(_box, max_size=4), min_size=1, max_size=6))
+def test_track_boxes_read_back_bit_identical(frames_boxes) -> None:
+    with tempfile.TemporaryDirectory() as d:
+        rec = FlightRecorder(RecorderConfig(fsync=False), path=Path(d) / "f.mcap")
+        assert rec.open({"source": {"uri": "test"}})
+        for k, boxes in enumerate(frames_boxes):
+            tracks = tuple(Track(i + 1, TrackState.CONFIRMED, b, (0.5, -0.25), 1.0, 3, 2, 0, 0.0) for i, b in enumerate(boxes))
+            res = _result(k, tracks)
+            assert rec.record_frame(FrameRecord(k, k * 40_000_000, (64, 48), None, res))
+        rec.close()
+        got = [m for _, m in read_flight(rec.path, [S.TRACKS]).topic(S.TRACKS)]
+        assert [[tuple(t["xywh_px"]) for t in m["tracks"]] for m in got] == [list(b) for b in frames_boxes]
+
+
+def _result(k: int, tracks):
+    from tracking.pipeline import StepResult
+    from tracking.types import Detections
+
+    empty = Detections(np.zeros((0, 4)), np.zeros(0), np.zeros(0, dtype=int))
+    return StepResult(k, k * 40_000_000, None, empty, empty, tracks, {"total": 1.0})
+
+
+def test_every_topic_of_a_simulated_flight_reads_back_as_produced(offline_flight: Path) -> None:
+    from sitl.render import Simulator
+    from sitl.scenarios import build
+
+    f = read_flight(offline_flight)
+    assert f.truncated is None and f.profile == "uav-companion"
+    for topic in (S.IMAGE, S.ANNOTATIONS, S.TRACKS, S.DETECTIONS, S.MOTION, S.GROUND_TRUTH, S.DIAGNOSTICS):
+        assert f.topic(topic), topic
+    assert len(f.topic(S.IMAGE)) == len(f.topic(S.TRACKS)) == len(f.topic(S.MOTION)) == 110
+    assert from_dict(PipelineConfig, f.meta("config", "pipeline")) == PipelineConfig()
+    assert f.meta("source", "uri") == SIM_URI and f.meta("versions", "mcap")
+    # images decode; annotations share the image's timestamp (and the frame's log time)
+    for (ti, img), (ta, ann) in zip(f.topic(S.IMAGE), f.topic(S.ANNOTATIONS)):
+        assert ti == ta and img.format == "jpeg"
+        assert (img.timestamp.seconds, img.timestamp.nanos) == (ann.timestamp.seconds, ann.timestamp.nanos) == divmod(ti, 10**9)
+    im0 = cv2.imdecode(np.frombuffer(f.topic(S.IMAGE)[0][1].data, np.uint8), cv2.IMREAD_COLOR)
+    assert im0.shape == (480, 640, 3)
+    # the ground truth is the simulator's for that frame
+    sim = Simulator(build("pan-convoy", n_frames=110))
+    for _, g in f.topic(S.GROUND_TRUTH)[::37]:
+        truth = sim.render(g["frame_index"]).truth
+        assert g["ids"] == truth.ids.tolist() and np.array_equal(np.array(g["xywh_px"]), truth.xywh_px)
+    # the recorded published tracks are the run's --tracks-out, row for row
+    from logs.review import published_rows
+
+    assert published_rows(f) == (offline_flight.parent / "live.csv").read_text().splitlines()
+    assert len(published_rows(f)) > 20
+
+
+def test_real_time_flight_records_telemetry_mavlink_and_fixes(live_flight: Path) -> None:
+    f = read_flight(live_flight)
+    assert f.truncated is None
+    for topic in (S.ATTITUDE, S.POSITION, S.VEHICLE_FIX, S.MAVLINK_IN, S.MAVLINK_OUT, S.TARGETS_FIX, S.DIAGNOSTICS):
+        assert f.topic(topic), topic
+    # every raw frame parses back (pymavlink) to the message it was recorded as
+    for topic in (S.MAVLINK_IN, S.MAVLINK_OUT):
+        parser = new_mavlink(1, 1)
+        for _, m in f.topic(topic):
+            msgs = parser.parse_buffer(S.mavlink_bytes(m)) or []
+            assert len(msgs) == 1 and msgs[0].get_type() == m["name"], m
+    names_in = {m["name"] for _, m in f.topic(S.MAVLINK_IN)}
+    assert {"ATTITUDE", "GLOBAL_POSITION_INT", "HEARTBEAT"} <= names_in
+    assert "CAMERA_TRACKING_IMAGE_STATUS" in {m["name"] for _, m in f.topic(S.MAVLINK_OUT)}
+    # /vehicle/fix is the position telemetry, sample for sample
+    pos, fix = f.topic(S.POSITION), f.topic(S.VEHICLE_FIX)
+    assert [(t, p["lat_deg"], p["lon_deg"]) for t, p in pos] == [(t, x.latitude, x.longitude) for t, x in fix]
+    # the telemetry prior each frame was tracked with is recorded (replay needs it)
+    assert sum(m["prior"] is not None for _, m in f.topic(S.MOTION)) >= len(f.topic(S.MOTION)) - 2
+    d = f.topic(S.DIAGNOSTICS)[-1][1]
+    assert d["frames_processed"] == len(f.topic(S.TRACKS)) and d["recorder"]["dropped"] == {}
+
+
+# --------------------------------------------------------------------------- cut files and recovery
+
+
+def test_a_record_cut_anywhere_reads_up_to_the_cut_and_recovers(offline_flight: Path, tmp_path: Path) -> None:
+    full = read_flight(offline_flight)
+    full_tracks = full.topic(S.TRACKS)
+    data = offline_flight.read_bytes()
+    got_counts = []
+    for frac in (0.02, 0.3, 0.55, 0.8, 0.97):
+        cut = tmp_path / f"cut{frac}.mcap"
+        cut.write_bytes(data[: int(len(data) * frac)])
+        f = read_flight(cut)
+        assert f.truncated, frac
+        n = len(f.topic(S.TRACKS))
+        got_counts.append(n)
+        assert f.topic(S.TRACKS) == full_tracks[:n]  # a prefix, unchanged
+        assert f.meta("source", "uri") == SIM_URI
+        out = recover(cut, tmp_path / f"rec{frac}.mcap")
+        with open(out.out, "rb") as fh:  # the copy is finished: the seeking reader uses its summary
+            reader = make_reader(fh)
+            summary = reader.get_summary()
+            assert summary is not None and summary.statistics.message_count == out.messages
+        assert read_flight(out.out).truncated is None and len(read_flight(out.out).topic(S.TRACKS)) == n
+    assert got_counts == sorted(got_counts) and got_counts[-1] > got_counts[1] > 0
+
+
+def test_sigkill_mid_flight_leaves_a_readable_record(tmp_path: Path) -> None:
+    env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    p = subprocess.Popen([sys.executable, "-m", "companion.cli", "--source", "sim:busy", "--log", str(tmp_path)],
+                         cwd=tmp_path, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    try:
+        deadline = time.monotonic() + 40
+        files: list[Path] = []
+        while time.monotonic() < deadline:  # wait for ~40 frames to be on disk
+            files = list(tmp_path.glob("*.mcap"))
+            if files and files[0].stat().st_size > 800_000:
+                break
+            time.sleep(0.1)
+        assert files, p.stderr.read().decode() if p.poll() is not None else "no flight file"
+        p.kill()
+        kill_unix_ns = time.time_ns()
+        p.wait(10)
+    finally:
+        if p.poll() is None:
+            p.kill()
+    path = files[0]
+    f = read_flight(path)
+    assert f.truncated and len(f.topic(S.TRACKS)) >= 20
+    last_ns = max(t for msgs in f.messages.values() for t, _ in msgs)
+    assert (kill_unix_ns - last_ns) / 1e9 <= 1.0  # at most one flush interval (0.5 s) plus a frame is lost
+    out = io.StringIO()
+    with contextlib.redirect_stdout(out):
+        assert main(["review", str(path)]) == 0
+    assert "TRUNCATED" in out.getvalue() and f"{len(f.topic(S.TRACKS))} frames" in out.getvalue()
+    with contextlib.redirect_stdout(io.StringIO()):
+        assert main(["log", "recover", str(path)]) == 0
+    clean = path.with_name(path.stem + "-recovered.mcap")
+    g = read_flight(clean)
+    assert g.truncated is None and g.topic(S.TRACKS) == f.topic(S.TRACKS)
+    assert replay(clean).identical  # a cut flight still replays exactly, as far as it goes
+
+
+# --------------------------------------------------------------------------- replay and review
+
+
+def test_replay_reproduces_recorded_tracks_exactly(offline_flight: Path, live_flight: Path, tmp_path: Path) -> None:
+    for path in (offline_flight, live_flight):
+        r = replay(path)
+        assert r.identical and r.frames > 50 and r.config_changes == [], r.as_dict()
+        assert r.recorded_rows == r.replay_rows > 0
+    # as a source: `--source mcap:` is replay
+    out = tmp_path / "mcap.csv"
+    with contextlib.redirect_stdout(io.StringIO()):
+        assert main(["--source", f"mcap:{offline_flight}", "--tracks-out", str(out)]) == 0
+    assert out.read_text() == (offline_flight.parent / "live.csv").read_text()
+    src = open_source(f"mcap:{offline_flight}")
+    first = next(iter(src))
+    assert first.image_bgr.ndim == 2 and first.image_bgr.shape == (480, 640)
+
+
+def test_replay_with_another_config_reports_what_changed(offline_flight: Path, tmp_path: Path) -> None:
+    cfg = tmp_path / "c.toml"
+    cfg.write_text("[detect]\nconfirm_hits = 6\nwindow_frames = 8\n")
+    out = io.StringIO()
+    with contextlib.redirect_stdout(out):
+        assert main(["replay", str(offline_flight), "--config", str(cfg), "--json"]) == 0
+    r = json.loads(out.getvalue())
+    assert {c["field"] for c in r["config_changes"]} == {"detect.confirm_hits", "detect.window_frames"}
+    assert not r["identical"] and r["frames_differing"] > 0 and r["replay_rows"] != r["recorded_rows"]
+    cfg.write_text("[detect]\nconfirm_hits = 0\n")
+    with contextlib.redirect_stderr(io.StringIO()) as err:
+        assert main(["replay", str(offline_flight), "--config", str(cfg)]) == 2
+    assert "confirm_hits" in err.getvalue() and "Traceback" not in err.getvalue()
+
+
+def test_review_metrics_equal_bench_score_on_the_same_tracks(offline_flight: Path, tmp_path: Path) -> None:
+    from bench.score import score_files
+    from sitl.export import gt_rows
+    from sitl.render import Simulator
+    from sitl.scenarios import build
+
+    sim = Simulator(build("pan-convoy", n_frames=110))  # the ground truth as `companion sim export` writes it
+    gt = tmp_path / "gt.csv"
+    gt.write_text("".join(line + "\n" for k in range(110) for line in gt_rows(k + 1, sim.render(k).truth)))
+    tracks = tmp_path / "tracks.csv"
+    out = io.StringIO()
+    with contextlib.redirect_stdout(out):
+        assert main(["review", str(offline_flight), "--json", "--tracks-out", str(tracks), "--plot", str(tmp_path / "p.png"),
+                     "--video", str(tmp_path / "v.mp4")]) == 0
+    s = json.loads(out.getvalue())
+    assert s["metrics"] == score_files(gt, tracks, "mot")
+    assert s["metrics"]["num_gt_ids"] > 0 and s["frames"] == 110 and s["truncated"] is None
+    assert {e["id"] for e in s["targets"]} == {int(line.split(",")[1]) for line in tracks.read_text().splitlines()}
+    assert (tmp_path / "p.png").stat().st_size > 10_000
+    cap = cv2.VideoCapture(str(tmp_path / "v.mp4"))
+    assert int(cap.get(cv2.CAP_PROP_FRAME_COUNT)) == 110
+    cap.release()
+
+
+def test_review_of_a_real_time_flight_counts_mavlink_and_telemetry(live_flight: Path) -> None:
+    flight, s = review_flight(live_flight)
+    n_in = len(read_flight(live_flight, [S.MAVLINK_IN]).topic(S.MAVLINK_IN))
+    assert sum(s["mavlink"]["in"].values()) == n_in and s["mavlink"]["in"]["ATTITUDE"] > 50
+    assert s["telemetry"][S.ATTITUDE]["rate_hz"] > 20 and s["latency_ms"]["median"] > 0
+
+
+def test_bad_flight_files_are_one_line_errors(tmp_path: Path) -> None:
+    junk = tmp_path / "junk.mcap"
+    junk.write_bytes(b"not an mcap file")
+    for argv in (["review", str(tmp_path / "missing.mcap")], ["review", str(junk)], ["replay", str(junk)], ["log", "recover", str(junk)]):
+        err = io.StringIO()
+        with contextlib.redirect_stderr(err):
+            assert main(argv) == 2, argv
+        assert err.getvalue().count("\n") == 1 and "Traceback" not in err.getvalue()
+
+
+# --------------------------------------------------------------------------- drops and full disks
+
+
+def test_a_writer_that_falls_behind_drops_whole_frames_and_counts_them(tmp_path: Path) -> None:
+    rec = FlightRecorder(RecorderConfig(max_queue_bytes=1 << 20, fsync=False), path=tmp_path / "f.mcap")
+    assert rec.open({"source": {"uri": "test"}})
+    gate = threading.Event()
+    real = rec._write_frame
+
+    def slow(t_ns, r):  # the disk stalls until the test lets it go
+        gate.wait(10)
+        real(t_ns, r)
+
+    rec._write_frame = slow  # type: ignore[method-assign]
+    jpeg = bytes(200_000)
+    ok = [rec.record_frame(FrameRecord(k, k, (64, 48), jpeg, _result(k, ()))) for k in range(30)]
+    gate.set()
+    rec.record_diagnostics({"frames_processed": 30})
+    st = rec.close()
+    assert not all(ok) and any(ok) and st.dropped == {"frames": ok.count(False)}
+    f = read_flight(rec.path)
+    assert [m["frame_index"] for _, m in f.topic(S.TRACKS)] == [k for k in range(30) if ok[k]]
+    assert f.topic(S.DIAGNOSTICS)[-1][1]["recorder"]["dropped"] == {"frames": ok.count(False)}
+
+
+@contextlib.contextmanager
+def _small_filesystem(path: Path, size: str):
+    if os.geteuid() != 0 or shutil.which("mount") is None:
+        pytest.skip("needs root to mount a size-limited tmpfs")
+    path.mkdir()
+    r = subprocess.run(["mount", "-t", "tmpfs", "-o", f"size={size}", "tmpfs", str(path)], capture_output=True, text=True)
+    if r.returncode != 0:
+        pytest.skip(f"cannot mount a tmpfs here: {r.stderr.strip()}")
+    try:
+        yield path
+    finally:
+        subprocess.run(["umount", "-l", str(path)], check=False)
+
+
+def test_a_full_disk_stops_recording_while_tracking_and_mavlink_go_on(tmp_path: Path) -> None:
+    rng = np.random.default_rng(3)
+    base = rng.integers(0, 255, (520, 700, 3), dtype=np.uint8)  # noise: ~150 KB a JPEG at quality 95
+
+    def frames():
+        for k in range(45):
+            time.sleep(0.04)
+            yield Frame(k, int(k * 4e7), np.ascontiguousarray(base[k % 30: k % 30 + 480, :640]))
+
+    gcs = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    gcs.bind(("127.0.0.1", 0))
+    gcs.settimeout(0.2)
+    heard: list[float] = []
+    stop = threading.Event()
+
+    def listen():
+        while not stop.is_set():
+            with contextlib.suppress(OSError):
+                gcs.recvfrom(4096)
+                heard.append(time.monotonic())
+
+    th = threading.Thread(target=listen, daemon=True)
+    th.start()
+    with _small_filesystem(tmp_path / "small", "2m") as small:
+        rec = FlightRecorder(RecorderConfig(out_dir=small, jpeg_quality=95))
+        out = io.StringIO()
+        cfg = AppConfig(source="test:noise", mavlink=(f"udpout:127.0.0.1:{gcs.getsockname()[1]}",), progress_interval_s=0.0)
+        app = App(cfg, out=out, source=Source(SourceInfo("test:noise", "images", 25.0, 45, (640, 480)), frames()), recorder=rec)
+        t0 = time.monotonic()
+        assert app.run() == 0
+        stop.set()
+        th.join(2)
+        gcs.close()
+        s = app.stats()
+        assert s.frames_processed == 45  # tracking went on to the end
+        assert rec.error is not None and "No space left" in rec.error
+        assert out.getvalue().count("recording stopped") == 2  # the error once, and the closing summary
+        assert heard and heard[-1] - t0 > 1.0  # the camera kept talking after the disk filled
+        f = read_flight(rec.path)  # what made it to disk is readable
+        assert f.truncated and 0 < len(f.topic(S.TRACKS)) < 45
