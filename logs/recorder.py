@@ -18,6 +18,14 @@ Why this shape:
   grey) for the live pipeline *and* for replay, so both see identical pixels.
   :class:`CodedFrames` does that on a helper thread so the loop thread pays only a hand-over.
 
+Libraries: Foxglove's schemas come from ``foxglove-schemas-protobuf`` (generated protobuf
+classes, pure Python) written with ``mcap`` (already ours) via ``mcap-protobuf-support``'s
+schema registration. Not ``foxglove-sdk``: it is a Rust extension carrying a second MCAP writer
+(and a WebSocket server) whose file sink buffers and closes chunks on its own (its McapWriter
+buffers in a BufWriter flushed when the writer is dropped); crash safety here needs us to
+decide when a chunk is closed and fsynced, and a full disk must surface as an ``OSError`` on
+our writer thread. Our own topics are JSON with JSON Schema (see :mod:`logs.schemas` for why).
+
 Times: ``log_time`` is a session clock, Unix nanoseconds at :meth:`FlightRecorder.open` plus
 the injected monotonic clock since, so telemetry, MAVLink and frames line up; every message of
 one frame has that frame's (strictly increasing) ``log_time``.
@@ -62,7 +70,7 @@ class RecorderConfig:
 
     ``jpeg_quality``: higher shows finer detail in review and feeds the pipeline fewer JPEG
     artefacts (it sees the decoded JPEG, for exact replay), but grows the file (~19 KB a frame
-    at 50, ~28 at 75, ~51 at 90 on the simulator). ``image_every``: keep every Nth image only
+    at 50, ~26 at 75, ~46 at 90 on pan-convoy). ``image_every``: keep every Nth image only
     (smaller files; replay then cannot be exact, review says so). ``chunk_size_bytes``: larger
     compresses the small topics better, but the open chunk is what a crash loses and a reader
     holds in memory. ``flush_interval_s``: at most this much is lost on a kill (<= 1 s).
@@ -95,7 +103,9 @@ class RecorderConfig:
 
 
 def encode_jpeg(image: np.ndarray, quality: int) -> bytes:
-    ok, buf = cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, int(quality)])
+    """Baseline JPEG with optimised Huffman tables: ~10% smaller than the default tables for
+    the same pixels (entropy coding is lossless), ~0.6 ms more per 640x480 frame."""
+    ok, buf = cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, int(quality), cv2.IMWRITE_JPEG_OPTIMIZE, 1])
     if not ok:
         raise ValueError(f"JPEG encoding failed for an image of shape {image.shape}")
     return buf.tobytes()
@@ -278,7 +288,7 @@ class FlightRecorder:
 
     def open(self, metadata: dict[str, Any]) -> bool:
         """Create the file, write header, channels and ``metadata`` (name → dict of values, each
-        stored as JSON text unless already a string), start the writer. False (with the error
+        stored as JSON text), start the writer. False (with the error
         reported) when the file cannot be created: the flight goes on unrecorded."""
         self._mono0, wall = self._clock(), self._wall()
         self._wall0_ns = int(wall * 1e9)
@@ -298,8 +308,7 @@ class FlightRecorder:
             for topic in ("/telemetry/gimbal", "/telemetry/system_time"):
                 self._channels[topic] = w.register_channel(topic, "json", generic)
             for name, doc in metadata.items():
-                w.add_metadata(name, {str(k): v if isinstance(v, str) else S.json_bytes(to_dict(v)).decode()
-                                      for k, v in doc.items()})
+                w.add_metadata(name, {str(k): S.json_bytes(to_dict(v)).decode() for k, v in doc.items()})
             w.flush()
             self._writer = w
         except OSError as e:
