@@ -54,7 +54,7 @@ def _frames(name: str, n: int | None):
 
 
 def _run(frames, recorder=None):
-    """One pass; returns (wall s, process CPU s, published rows)."""
+    """One pass; returns (wall s, process CPU s, published rows, wall s inside Pipeline.step)."""
     from logs.recorder import CodedFrames, FrameRecord
     from companion.sources import SourceInfo
     from logs.recorder import flight_metadata
@@ -74,8 +74,11 @@ def _run(frames, recorder=None):
         it = CodedFrames(src, recorder.config.jpeg_quality)
     else:
         it = ((f, None) for f in src)
+    step_s = 0.0
     for frame, jpeg in it:
+        ts = time.perf_counter()
         res = pipe.step(frame, priors[frame.index])
+        step_s += time.perf_counter() - ts
         rows += [[frame.index, t.id, *t.xywh_px] for t in published(res.tracks)]
         if recorder is not None:
             recorder.record_frame(FrameRecord(frame.index, frame.t_ns, (frame.image_bgr.shape[1], frame.image_bgr.shape[0]), jpeg, res,
@@ -83,7 +86,7 @@ def _run(frames, recorder=None):
     if recorder is not None:
         it.close()
         recorder.close()
-    return time.perf_counter() - t0, time.process_time() - c0, np.array(rows, float).reshape(-1, 6)
+    return time.perf_counter() - t0, time.process_time() - c0, np.array(rows, float).reshape(-1, 6), step_s
 
 
 def _run_frames(frames, priors):
@@ -134,6 +137,8 @@ def _mota(frames, rows) -> float:
 
     gt = [[f.index, vid, *box] for f, _ in frames for vid, box, vis, iv in
           zip(f.truth.ids, f.truth.xywh_px, f.truth.visibility, f.truth.in_view) if iv and vis > 0]
+    if not gt and not len(rows):
+        return float("nan")  # a run too short to have anything to score
     return mot_metrics(np.array(gt, float).reshape(-1, 6), rows, 0.5).mota
 
 
@@ -141,7 +146,7 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m bench.record", description=__doc__.split("\n\n")[0])
     p.add_argument("--scenario", default="pan-convoy")
     p.add_argument("--frames", type=int, default=None, help="shorter run (does not write docs/benchmarks.md)")
-    p.add_argument("--repeats", type=int, default=3)
+    p.add_argument("--repeats", type=int, default=5)
     p.add_argument("--demo-frames", type=int, default=250, help="frames of the real-time demo flight for the telemetry/MAVLink rate")
     p.add_argument("--json", action="store_true")
     args = p.parse_args(argv)
@@ -159,12 +164,15 @@ def main(argv: list[str] | None = None) -> int:
     with tempfile.TemporaryDirectory() as d:
         base, rec = [], []
         rec_cpu, base_cpu = [], []
+        base_step, rec_step = [], []
+        load = [os.getloadavg()[0]]
         for i in range(args.repeats):
-            w, c, base_rows = _run(frames)
-            base.append(w), base_cpu.append(c)
+            w, c, base_rows, st = _run(frames)
+            base.append(w), base_cpu.append(c), base_step.append(st)
             r = FlightRecorder(cfg, path=Path(d) / f"offline{i}.mcap")
-            w, c, rec_rows = _run(frames, r)
-            rec.append(w), rec_cpu.append(c)
+            w, c, rec_rows, st = _run(frames, r)
+            rec.append(w), rec_cpu.append(c), rec_step.append(st)
+            load.append(os.getloadavg()[0])
             assert r.error is None and not r.stats().dropped, r.stats()
             print(f"bench.record: pass {i + 1}: {min(base) / n * 1e3:.2f} ms/frame without, {min(rec) / n * 1e3:.2f} with", file=sys.stderr)
         path = Path(d) / "offline0.mcap"
@@ -233,12 +241,15 @@ def main(argv: list[str] | None = None) -> int:
     fps = sc.fps
     mb_10min = (stored_per_frame * fps * 600 + stored_per_s * 600) / 1e6
     b, r = min(base) / n * 1e3, min(rec) / n * 1e3
+    loop_own = min(w - st for w, st in zip(rec, rec_step)) / n * 1e3  # hand-over and enqueue, on the loop thread
+    step_b, step_r = min(base_step) / n * 1e3, min(rec_step) / n * 1e3
     overhead = (r - b) / b * 100
     cpu_extra = (min(rec_cpu) - min(base_cpu)) / n * 1e3
     mota_raw, mota_rec = _mota(frames, base_rows), _mota(frames, rec_rows)
     result = {
         "scenario": args.scenario, "frames": n, "fps": fps, "ms_per_frame_without": round(b, 3), "ms_per_frame_with": round(r, 3),
-        "overhead_pct": round(overhead, 1), "extra_cpu_ms_per_frame": round(cpu_extra, 3), "jpeg_code_ms_on_loop_thread": round(code_ms, 3),
+        "overhead_pct": round(overhead, 1), "loop_thread_recording_ms": round(loop_own, 3), "step_ms_without": round(step_b, 3),
+        "step_ms_with": round(step_r, 3), "load_avg_1min": [round(x, 2) for x in load], "extra_cpu_ms_per_frame": round(cpu_extra, 3), "jpeg_code_ms_on_loop_thread": round(code_ms, 3),
         "jpeg_quality": cfg.jpeg_quality, "image_kb_per_frame": round(image_per_frame / 1024, 2), "frame_topics_kb_per_frame": round(per_frame / 1024, 2),
         "other_kb_per_s": round(per_s / 1024, 2), "stored_kb_per_frame": round(stored_per_frame / 1024, 2),
         "stored_other_kb_per_s": round(stored_per_s / 1024, 2), "file_kb_per_frame": round(file_bytes / n / 1024, 2), "mb_per_10_min": round(mb_10min, 1),
@@ -254,6 +265,8 @@ def main(argv: list[str] | None = None) -> int:
         f"| pipeline alone (wall, frames in memory) | {b:.2f} ms/frame | |",
         f"| pipeline while recording at defaults | {r:.2f} ms/frame | |",
         f"| **recording overhead** | **{overhead:+.1f} %** of pipeline time | <= 10 % |",
+        f"| of which on the loop thread (frame hand-over, enqueue) | {loop_own:.2f} ms/frame | |",
+        f"| Pipeline.step alone, without / while recording (the rest: sharing 2 cores) | {step_b:.2f} / {step_r:.2f} ms/frame | |",
         f"| CPU recording adds (all threads) | {cpu_extra:.2f} ms/frame | |",
         f"| JPEG encode + luma decode, if it ran on the loop thread | {code_ms:.2f} ms/frame ({code_ms / b * 100:.0f} %) | |",
         f"| /camera/image at quality {cfg.jpeg_quality} | {image_per_frame / 1024:.1f} KB/frame | |",
@@ -270,6 +283,8 @@ def main(argv: list[str] | None = None) -> int:
     md = [
         "## Flight record (`python -m bench.record`)", "",
         provenance("python -m bench.record"), "",
+        f"1-minute load average before and after each pass: {', '.join(f'{x:.1f}' for x in load)} (other work shared the 2 cores "
+        "when it is above ~1; the best pass of each kind is reported).", "",
         f"`sim:{args.scenario}`, {n} frames 640x480 rendered into memory first, telemetry prior; best of {args.repeats} alternating "
         "runs each way. Recording: JPEG coded on a helper thread and its luma decoded for the pipeline (so replay sees the "
         "same pixels), topics serialised, zstd-chunked and written on the writer thread, flushed and fsynced every 0.5 s. "

@@ -282,6 +282,7 @@ class FlightRecorder:
         self._n_msgs = 0
         self._bytes = 0
         self._flushes = 0
+        self._timings: dict[str, list[float]] = {}  # per-stage ms since the last /diagnostics (writer thread)
         self.opened = False
 
     # ------------------------------------------------------------------ lifecycle
@@ -415,6 +416,9 @@ class FlightRecorder:
         if r.jpeg is not None and r.index % self.config.image_every == 0:
             self._add(S.IMAGE, t_ns, S.image_msg(r.jpeg, t_ns).SerializeToString(), seq)
         res = r.result
+        if res is not None:
+            for stage, ms in res.timings_ms.items():
+                self._timings.setdefault(stage, []).append(float(ms))
         extra = dict(size_px=list(r.size_px), latency_ms=r.latency_ms, target_id=r.target_id, target_state=r.target_state,
                      vision_error=r.vision_error)
         if res is None:
@@ -446,6 +450,9 @@ class FlightRecorder:
             with self._cond:
                 payload["recorder"] = {"queued_bytes": self._queued, "dropped": dict(self._dropped), "messages_written": self._n_msgs,
                                        "bytes_written": self._bytes, "frames_written": self._n_frames}
+            payload["timings_ms"] = {k: {"n": len(v), "mean": float(np.mean(v)), "p95": float(np.percentile(v, 95)), "max": max(v)}
+                                     for k, v in self._timings.items() if v}
+            self._timings = {}
             self._add(S.DIAGNOSTICS, t_ns, S.json_bytes(payload))
         else:
             self._add(topic, t_ns, S.json_bytes(payload))

@@ -167,6 +167,11 @@ def test_real_time_flight_records_telemetry_mavlink_and_fixes(live_flight: Path)
     assert sum(m["prior"] is not None for _, m in f.topic(S.MOTION)) >= len(f.topic(S.MOTION)) - 2
     d = f.topic(S.DIAGNOSTICS)[-1][1]
     assert d["frames_processed"] == len(f.topic(S.TRACKS)) and d["recorder"]["dropped"] == {}
+    assert d["link_state"] == "ok" and d["links"][0]["messages_in"] > 0
+    # per-stage timings: every frame counted once over the diagnostics messages
+    diag = [m for _, m in f.topic(S.DIAGNOSTICS)]
+    assert sum(m["timings_ms"]["total"]["n"] for m in diag if "total" in m.get("timings_ms", {})) == len(f.topic(S.TRACKS))
+    assert {"motion", "detect", "track", "total"} <= set(diag[0]["timings_ms"])
 
 
 # --------------------------------------------------------------------------- cut files and recovery
