@@ -53,8 +53,23 @@ def _frames(name: str, n: int | None):
     return sc, out
 
 
-def _run(frames, recorder=None):
-    """One pass; returns (wall s, process CPU s, published rows, wall s inside Pipeline.step)."""
+def _paced(frames, fps: float, due: dict):
+    """The frames as a camera delivers them: frame k no earlier than start + k / fps."""
+    from tracking.types import Frame
+
+    t0 = time.perf_counter() + 0.05
+    for f, _ in frames:
+        t = t0 + f.index / fps
+        wait = t - time.perf_counter()
+        if wait > 0:
+            time.sleep(wait)
+        due[f.index] = t
+        yield Frame(f.index, f.t_ns, f.image_bgr)
+
+
+def _run(frames, recorder=None, fps: float | None = None):
+    """One pass; returns (wall s, process CPU s, published rows, wall s inside Pipeline.step,
+    per-frame latency s from delivery to tracks). ``fps`` paces delivery (None: as fast as it goes)."""
     from logs.recorder import CodedFrames, FrameRecord
     from companion.sources import SourceInfo
     from logs.recorder import flight_metadata
@@ -65,8 +80,10 @@ def _run(frames, recorder=None):
     pipe = Pipeline()
     priors = {f.index: p for f, p in frames}
     truths = {f.index: f.truth for f, _ in frames}
-    src = (Frame(f.index, f.t_ns, f.image_bgr) for f, _ in frames)
+    due: dict[int, float] = {}
+    src = _paced(frames, fps, due) if fps else (Frame(f.index, f.t_ns, f.image_bgr) for f, _ in frames)
     rows = []
+    latency = []
     c0, t0 = time.process_time(), time.perf_counter()
     if recorder is not None:
         info = SourceInfo("sim:bench", "sim", 25.0, len(frames), (frames[0][0].image_bgr.shape[1], frames[0][0].image_bgr.shape[0]))
@@ -79,6 +96,8 @@ def _run(frames, recorder=None):
         ts = time.perf_counter()
         res = pipe.step(frame, priors[frame.index])
         step_s += time.perf_counter() - ts
+        if fps:
+            latency.append(time.perf_counter() - due[frame.index])
         rows += [[frame.index, t.id, *t.xywh_px] for t in published(res.tracks)]
         if recorder is not None:
             recorder.record_frame(FrameRecord(frame.index, frame.t_ns, (frame.image_bgr.shape[1], frame.image_bgr.shape[0]), jpeg, res,
@@ -86,7 +105,7 @@ def _run(frames, recorder=None):
     if recorder is not None:
         it.close()
         recorder.close()
-    return time.perf_counter() - t0, time.process_time() - c0, np.array(rows, float).reshape(-1, 6), step_s
+    return time.perf_counter() - t0, time.process_time() - c0, np.array(rows, float).reshape(-1, 6), step_s, np.array(latency)
 
 
 def _run_frames(frames, priors):
@@ -167,14 +186,22 @@ def main(argv: list[str] | None = None) -> int:
         base_step, rec_step = [], []
         load = [os.getloadavg()[0]]
         for i in range(args.repeats):
-            w, c, base_rows, st = _run(frames)
+            w, c, base_rows, st, _ = _run(frames)
             base.append(w), base_cpu.append(c), base_step.append(st)
             r = FlightRecorder(cfg, path=Path(d) / f"offline{i}.mcap")
-            w, c, rec_rows, st = _run(frames, r)
+            w, c, rec_rows, st, _ = _run(frames, r)
             rec.append(w), rec_cpu.append(c), rec_step.append(st)
             load.append(os.getloadavg()[0])
             assert r.error is None and not r.stats().dropped, r.stats()
             print(f"bench.record: pass {i + 1}: {min(base) / n * 1e3:.2f} ms/frame without, {min(rec) / n * 1e3:.2f} with", file=sys.stderr)
+        # at the camera's rate (25 fps), every frame recorded: what the pipeline and the latency pay
+        paced = {}
+        for mode in ("without", "with"):
+            r = FlightRecorder(cfg, path=Path(d) / "paced.mcap") if mode == "with" else None
+            _, c, _, st, lat = _run(frames, r, fps=sc.fps)
+            paced[mode] = {"step_ms": st / n * 1e3, "cpu_ms": c / n * 1e3, "latency_ms": float(np.median(lat)) * 1e3,
+                           "latency_p95_ms": float(np.percentile(lat, 95)) * 1e3}
+            print(f"bench.record: paced {mode}: {paced[mode]}", file=sys.stderr)
         path = Path(d) / "offline0.mcap"
         t0 = time.perf_counter()
         rep_offline = replay(path)
@@ -246,10 +273,13 @@ def main(argv: list[str] | None = None) -> int:
     overhead = (r - b) / b * 100
     cpu_extra = (min(rec_cpu) - min(base_cpu)) / n * 1e3
     mota_raw, mota_rec = _mota(frames, base_rows), _mota(frames, rec_rows)
+    pw, pr = paced["without"], paced["with"]
+    paced_overhead = (pr["step_ms"] - pw["step_ms"]) / pw["step_ms"] * 100
     result = {
         "scenario": args.scenario, "frames": n, "fps": fps, "ms_per_frame_without": round(b, 3), "ms_per_frame_with": round(r, 3),
         "overhead_pct": round(overhead, 1), "loop_thread_recording_ms": round(loop_own, 3), "step_ms_without": round(step_b, 3),
-        "step_ms_with": round(step_r, 3), "load_avg_1min": [round(x, 2) for x in load], "extra_cpu_ms_per_frame": round(cpu_extra, 3), "jpeg_code_ms_on_loop_thread": round(code_ms, 3),
+        "step_ms_with": round(step_r, 3), "load_avg_1min": [round(x, 2) for x in load],
+        "paced": paced, "paced_overhead_pct": round(paced_overhead, 1), "extra_cpu_ms_per_frame": round(cpu_extra, 3), "jpeg_code_ms_on_loop_thread": round(code_ms, 3),
         "jpeg_quality": cfg.jpeg_quality, "image_kb_per_frame": round(image_per_frame / 1024, 2), "frame_topics_kb_per_frame": round(per_frame / 1024, 2),
         "other_kb_per_s": round(per_s / 1024, 2), "stored_kb_per_frame": round(stored_per_frame / 1024, 2),
         "stored_other_kb_per_s": round(stored_per_s / 1024, 2), "file_kb_per_frame": round(file_bytes / n / 1024, 2), "mb_per_10_min": round(mb_10min, 1),
@@ -262,9 +292,14 @@ def main(argv: list[str] | None = None) -> int:
         print(json.dumps(result))
     rows = [
         "| measure | value | target |", "|---|---|---|",
-        f"| pipeline alone (wall, frames in memory) | {b:.2f} ms/frame | |",
-        f"| pipeline while recording at defaults | {r:.2f} ms/frame | |",
-        f"| **recording overhead** | **{overhead:+.1f} %** of pipeline time | <= 10 % |",
+        f"| **at the camera's rate ({sc.fps:g} fps), every frame recorded: Pipeline.step without / with** | "
+        f"{pw['step_ms']:.2f} / {pr['step_ms']:.2f} ms/frame, **{paced_overhead:+.1f} %** | <= 10 % |",
+        f"| at {sc.fps:g} fps: latency delivery to tracks, median (95 %) without / with | {pw['latency_ms']:.1f} ({pw['latency_p95_ms']:.1f}) / "
+        f"{pr['latency_ms']:.1f} ({pr['latency_p95_ms']:.1f}) ms | |",
+        f"| at {sc.fps:g} fps: process CPU per frame without / with | {pw['cpu_ms']:.2f} / {pr['cpu_ms']:.2f} ms | |",
+        f"| as fast as possible: pipeline alone (wall, frames in memory) | {b:.2f} ms/frame | |",
+        f"| as fast as possible: pipeline while recording at defaults | {r:.2f} ms/frame | |",
+        f"| as fast as possible: recording overhead (worst case: both cores contended) | {overhead:+.1f} % of pipeline time | |",
         f"| of which on the loop thread (frame hand-over, enqueue) | {loop_own:.2f} ms/frame | |",
         f"| Pipeline.step alone, without / while recording (the rest: sharing 2 cores) | {step_b:.2f} / {step_r:.2f} ms/frame | |",
         f"| CPU recording adds (all threads) | {cpu_extra:.2f} ms/frame | |",

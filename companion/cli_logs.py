@@ -110,8 +110,9 @@ def _replay(args: argparse.Namespace) -> int:
     res = replay(args.flight, override, on_frame=progress)
     if args.tracks_out is not None:
         args.tracks_out.write_text("".join(r + "\n" for r in res.tracks_rows), encoding="utf-8")
+    scores = res.metrics() if res.config_changes else None
     if args.json:
-        print(json.dumps(res.as_dict(), allow_nan=False, default=str))
+        print(json.dumps({**res.as_dict(), "metrics": scores}, allow_nan=False, default=str))
     else:
         head = "identical to the record" if res.identical else f"{res.frames_differing} of {res.frames} frames differ from the record"
         print(f"replay of {args.flight}: {res.frames} frames; tracks {head}"
@@ -122,6 +123,11 @@ def _replay(args: argparse.Namespace) -> int:
         print(f"  published: recorded {res.recorded_rows} rows / {len(res.recorded_ids)} IDs, replay {res.replay_rows} rows / {len(res.replay_ids)} IDs")
         for d in res.first_differences:
             print(f"  {d}")
+        if scores:
+            keys = ("mota", "idf1", "id_switches", "recall", "precision")
+            fmt = lambda m: ", ".join(f"{k} {m[k]:.4f}" if isinstance(m[k], float) else f"{k} {m[k]}" for k in keys)  # noqa: E731
+            print(f"  vs /sim/ground_truth: recorded {fmt(scores['recorded'])}")
+            print(f"                        replay   {fmt(scores['replay'])}")
         if args.tracks_out is not None:
             print(f"  tracks: {len(res.tracks_rows)} rows to {args.tracks_out}")
     return EXIT_FAILURE if not res.config_changes and not res.identical else EXIT_OK

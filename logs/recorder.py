@@ -431,12 +431,13 @@ class FlightRecorder:
             self._add(S.ANNOTATIONS, t_ns, S.annotations_msg(t_ns, boxes, res.detections.xywh_px, r.target_id).SerializeToString(), seq)
             self._add(S.TRACKS, t_ns, S.json_bytes(S.tracks_doc(r.index, r.t_ns, res.tracks, timings_ms=res.timings_ms, **extra)), seq)
             self._add(S.DETECTIONS, t_ns, S.json_bytes(S.detections_doc(r.index, r.t_ns, res.blobs, res.detections)), seq)
-        self._add(S.MOTION, t_ns, S.json_bytes(S.motion_doc(r.index, r.t_ns, res.motion if res is not None else None, r.prior, r.prior_why)), seq)
         if r.target_fix is not None and r.target_id is not None:
             lat, lon, alt, acc = r.target_fix
             self._add(S.TARGETS_FIX, t_ns, S.location_fix_msg(t_ns, f"target/{r.target_id}", lat, lon, alt, acc).SerializeToString(), seq)
         if r.truth is not None:
             self._add(S.GROUND_TRUTH, t_ns, S.json_bytes(S.truth_doc(r.index, r.t_ns, r.truth)), seq)
+        # /motion closes the frame: readers streaming a record take a frame as complete here
+        self._add(S.MOTION, t_ns, S.json_bytes(S.motion_doc(r.index, r.t_ns, res.motion if res is not None else None, r.prior, r.prior_why)), seq)
 
     def _write(self, kind: str, topic: str, t_ns: int, payload: Any) -> None:
         if kind == "frame":

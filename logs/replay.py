@@ -155,6 +155,16 @@ class ReplayResult:
     config_changes: list[tuple[str, Any, Any]] = field(default_factory=list)
     truncated: str | None = None
     tracks_rows: list[str] = field(default_factory=list)
+    recorded_tracks_rows: list[str] = field(default_factory=list)
+    gt_lines: list[str] = field(default_factory=list)
+
+    def metrics(self) -> dict | None:
+        """bench.score's metrics of the recorded and the replayed tracks, for simulated flights."""
+        if not self.gt_lines:
+            return None
+        from logs.review import score_lines
+
+        return {"recorded": score_lines(self.gt_lines, self.recorded_tracks_rows), "replay": score_lines(self.gt_lines, self.tracks_rows)}
 
     @property
     def identical(self) -> bool:
@@ -195,6 +205,11 @@ def replay(path: Path, override: dict | None = None, *, on_frame: Callable[[int]
                    or (t["state"] == TrackState.COASTING.value and t["misses"] <= 25)]
         out.recorded_ids.update(t["id"] for t in rec_pub)
         out.recorded_rows += len(rec_pub)
+        out.recorded_tracks_rows += [format_track_line(r.index + 1, t["id"], t["xywh_px"], t["confidence"]) for t in rec_pub]
+        if r.truth is not None:
+            from logs.review import truth_lines
+
+            out.gt_lines += truth_lines(r.truth)
         if (r.tracks or {}).get("vision_error"):
             pipeline = Pipeline(cfg, ids=ids)  # as the app did after the failure
             continue

@@ -44,15 +44,28 @@ def published_rows(flight: Flight) -> list[str]:
     return out
 
 
-def gt_lines(flight: Flight) -> list[str]:
-    """``/sim/ground_truth`` as the simulator's own MOTChallenge GT lines (``sitl.export.gt_rows``)."""
+def truth_lines(doc: dict) -> list[str]:
+    """One ``/sim/ground_truth`` message as the simulator's own MOTChallenge GT lines."""
     from sitl.export import gt_rows
 
-    out = []
-    for _, g in flight.topic(S.GROUND_TRUTH):
-        truth = SimpleNamespace(ids=g["ids"], xywh_px=g["xywh_px"], visibility=g["visibility"], in_view=g["in_view"])
-        out += gt_rows(g["frame_index"] + 1, truth)
-    return out
+    truth = SimpleNamespace(ids=doc["ids"], xywh_px=doc["xywh_px"], visibility=doc["visibility"], in_view=doc["in_view"])
+    return gt_rows(doc["frame_index"] + 1, truth)
+
+
+def gt_lines(flight: Flight) -> list[str]:
+    """``/sim/ground_truth`` as the simulator's own MOTChallenge GT lines (``sitl.export.gt_rows``)."""
+    return [line for _, g in flight.topic(S.GROUND_TRUTH) for line in truth_lines(g)]
+
+
+def score_lines(gt: list[str], tracks: list[str]) -> dict:
+    """``bench.score.score_files`` on these MOTChallenge lines (written to temporary files)."""
+    from bench.score import score_files
+
+    with tempfile.TemporaryDirectory() as d:
+        g, t = Path(d) / "gt.csv", Path(d) / "tracks.csv"
+        g.write_text("".join(x + "\n" for x in gt))
+        t.write_text("".join(x + "\n" for x in tracks))
+        return score_files(g, t, "mot")
 
 
 def _gaps(times_s: np.ndarray, floor_s: float = 0.5) -> list[dict]:
@@ -105,13 +118,7 @@ def metrics(flight: Flight) -> dict | None:
     """bench.score's MOT metrics of the published tracks against ``/sim/ground_truth``."""
     if not flight.topic(S.GROUND_TRUTH):
         return None
-    from bench.score import score_files
-
-    with tempfile.TemporaryDirectory() as d:
-        gt, tr = Path(d) / "gt.csv", Path(d) / "tracks.csv"
-        gt.write_text("".join(x + "\n" for x in gt_lines(flight)))
-        tr.write_text("".join(x + "\n" for x in published_rows(flight)))
-        return score_files(gt, tr, "mot")
+    return score_lines(gt_lines(flight), published_rows(flight))
 
 
 def summarize(flight: Flight) -> dict[str, Any]:

@@ -263,6 +263,8 @@ def test_replay_with_another_config_reports_what_changed(offline_flight: Path, t
     r = json.loads(out.getvalue())
     assert {c["field"] for c in r["config_changes"]} == {"detect.confirm_hits", "detect.window_frames"}
     assert not r["identical"] and r["frames_differing"] > 0 and r["replay_rows"] != r["recorded_rows"]
+    _, summary = review_flight(offline_flight)  # the recorded side is scored exactly as review scores it
+    assert r["metrics"]["recorded"] == summary["metrics"] and r["metrics"]["replay"] != summary["metrics"]
     cfg.write_text("[detect]\nconfirm_hits = 0\n")
     with contextlib.redirect_stderr(io.StringIO()) as err:
         assert main(["replay", str(offline_flight), "--config", str(cfg)]) == 2
