@@ -195,13 +195,17 @@ def main(argv: list[str] | None = None) -> int:
             assert r.error is None and not r.stats().dropped, r.stats()
             print(f"bench.record: pass {i + 1}: {min(base) / n * 1e3:.2f} ms/frame without, {min(rec) / n * 1e3:.2f} with", file=sys.stderr)
         # at the camera's rate (25 fps), every frame recorded: what the pipeline and the latency pay
-        paced = {}
-        for mode in ("without", "with"):
-            r = FlightRecorder(cfg, path=Path(d) / "paced.mcap") if mode == "with" else None
-            _, c, _, st, lat = _run(frames, r, fps=sc.fps)
-            paced[mode] = {"step_ms": st / n * 1e3, "cpu_ms": c / n * 1e3, "latency_ms": float(np.median(lat)) * 1e3,
-                           "latency_p95_ms": float(np.percentile(lat, 95)) * 1e3}
-            print(f"bench.record: paced {mode}: {paced[mode]}", file=sys.stderr)
+        paced: dict[str, dict[str, float]] = {}
+        for i in range(max(1, (args.repeats + 1) // 2)):  # best of alternating runs, as above
+            for mode in ("without", "with"):
+                r = FlightRecorder(cfg, path=Path(d) / "paced.mcap") if mode == "with" else None
+                _, c, _, st, lat = _run(frames, r, fps=sc.fps)
+                got = {"step_ms": st / n * 1e3, "cpu_ms": c / n * 1e3, "latency_ms": float(np.median(lat)) * 1e3,
+                       "latency_p95_ms": float(np.percentile(lat, 95)) * 1e3}
+                if mode not in paced or got["step_ms"] < paced[mode]["step_ms"]:
+                    paced[mode] = got
+                print(f"bench.record: paced {mode} pass {i + 1}: {got}", file=sys.stderr)
+            load.append(os.getloadavg()[0])
         path = Path(d) / "offline0.mcap"
         t0 = time.perf_counter()
         rep_offline = replay(path)
@@ -318,8 +322,8 @@ def main(argv: list[str] | None = None) -> int:
     md = [
         "## Flight record (`python -m bench.record`)", "",
         provenance("python -m bench.record"), "",
-        f"1-minute load average before and after each pass: {', '.join(f'{x:.1f}' for x in load)} (other work shared the 2 cores "
-        "when it is above ~1; the best pass of each kind is reported).", "",
+        f"1-minute load average before and after each pair of passes: {', '.join(f'{x:.1f}' for x in load)} (other work shared the "
+        "2 cores when it is above ~1; the best pass of each kind is reported).", "",
         f"`sim:{args.scenario}`, {n} frames 640x480 rendered into memory first, telemetry prior; best of {args.repeats} alternating "
         "runs each way. Recording: JPEG coded on a helper thread and its luma decoded for the pipeline (so replay sees the "
         "same pixels), topics serialised, zstd-chunked and written on the writer thread, flushed and fsynced every 0.5 s. "

@@ -14,7 +14,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Iterable, Iterator
 
-from mcap.exceptions import McapError
 from mcap.records import Attachment, Channel, Footer, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
@@ -77,7 +76,7 @@ class FlightReader:
                     if isinstance(rec, Footer):
                         footer = True
                     yield rec
-            except (McapError, EOFError, ValueError, KeyError, MemoryError, Exception) as e:  # noqa: B014 - any corruption ends the readable part
+            except Exception as e:  # McapError, EOF, CRC, zstd, struct errors: any corruption ends the readable part
                 self.truncated = f"{type(e).__name__}: {e}" if str(e) else type(e).__name__
                 return
         if not footer:

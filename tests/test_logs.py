@@ -35,8 +35,8 @@ from companion.run import run_offline
 from companion.sources import Source, SourceInfo, open_source
 from logs import schemas as S
 from logs.configio import from_dict, to_dict
-from logs.reader import FlightReader, read_flight, recover
-from logs.recorder import FlightRecorder, FrameRecord, RecorderConfig, pipeline_image
+from logs.reader import read_flight, recover
+from logs.recorder import FlightRecorder, FrameRecord, RecorderConfig
 from logs.replay import replay
 from logs.review import review_flight
 from tracking.pipeline import PipelineConfig
