@@ -391,3 +391,14 @@ def test_a_full_disk_stops_recording_while_tracking_and_mavlink_go_on(tmp_path: 
         assert heard and heard[-1] - t0 > 1.0  # the camera kept talking after the disk filled
         f = read_flight(rec.path)  # what made it to disk is readable
         assert f.truncated and 0 < len(f.topic(S.TRACKS)) < 45
+
+
+def test_an_unwritable_log_folder_is_one_error_and_the_run_goes_on(tmp_path: Path) -> None:
+    blocker = tmp_path / "not-a-dir"
+    blocker.write_text("a file where the folder should be")
+    out = io.StringIO()
+    rec = FlightRecorder(RecorderConfig(out_dir=blocker / "flights"), out=out)
+    assert rec.open({"source": {"uri": "test"}}) is False
+    assert out.getvalue().count("\n") == 1 and "cannot start recording" in out.getvalue()
+    assert rec.record_frame(FrameRecord(0, 0, (64, 48), None, _result(0, ()))) is False
+    assert rec.close().dropped == {"frames": 1}
