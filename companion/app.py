@@ -668,7 +668,7 @@ class App:
             if rec is not None and rec.opened:
                 from logs.recorder import CodedFrames
 
-                self._coded = CodedFrames(src, rec.config.jpeg_quality)
+                self._coded = CodedFrames(src, rec.config.jpeg_quality, exact=rec.config.exact_replay)
                 return self._coded
             return iter(src)
         self._slot = LatestFrame()
@@ -684,7 +684,7 @@ class App:
             from logs.recorder import code_frame
         try:
             for frame in src:
-                slot.put(code_frame(frame, rec.config.jpeg_quality) if rec is not None else frame)  # type: ignore[arg-type]
+                slot.put(code_frame(frame, rec.config.jpeg_quality, rec.config.exact_replay) if rec is not None else frame)  # type: ignore[arg-type]
                 if self._stop.is_set():
                     break
         except Exception as e:  # a failing camera ends the run, with its reason

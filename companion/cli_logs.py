@@ -26,17 +26,20 @@ def add_log_options(p: argparse.ArgumentParser, int_at_least) -> None:
                    help="JPEG quality 1-100 of recorded images (default 50: ~19 KB a 640x480 frame, ~290 MB per 10 min at 25 fps)")
     p.add_argument("--log-image-every", type=int_at_least(1), default=None, metavar="N",
                    help="record every Nth image only (default 1; >1 makes smaller files but replay cannot be exact)")
+    p.add_argument("--log-inexact", action="store_true",
+                   help="track the camera's own pixels rather than the recorded JPEG's (tracking as without --log; replay then "
+                   "only approximates the recorded tracks)")
 
 
 def make_recorder(args: argparse.Namespace):
     """A FlightRecorder for ``--log`` (None without it); ValueError for bad settings."""
     if args.log is None:
-        if args.log_jpeg_quality is not None or args.log_image_every is not None:
-            raise ValueError("--log-jpeg-quality and --log-image-every need --log")
+        if args.log_jpeg_quality is not None or args.log_image_every is not None or args.log_inexact:
+            raise ValueError("--log-jpeg-quality, --log-image-every and --log-inexact need --log")
         return None
     from logs.recorder import FlightRecorder, RecorderConfig
 
-    kw = {"out_dir": args.log}
+    kw = {"out_dir": args.log, "exact_replay": not args.log_inexact}
     if args.log_jpeg_quality is not None:
         kw["jpeg_quality"] = args.log_jpeg_quality
     if args.log_image_every is not None:
@@ -115,6 +118,8 @@ def _replay(args: argparse.Namespace) -> int:
         print(json.dumps({**res.as_dict(), "metrics": scores}, allow_nan=False, default=str))
     else:
         head = "identical to the record" if res.identical else f"{res.frames_differing} of {res.frames} frames differ from the record"
+        if not res.exact_record:
+            head += " (recorded with --log-inexact: the live pipeline saw the camera's pixels, replay the JPEG's, so it approximates)"
         print(f"replay of {args.flight}: {res.frames} frames; tracks {head}"
               + (f"; {res.frames_without_image} frames have no recorded image (recorded with image_every > 1)" if res.frames_without_image else "")
               + (f"; record truncated ({res.truncated})" if res.truncated else ""))
@@ -130,7 +135,7 @@ def _replay(args: argparse.Namespace) -> int:
             print(f"                        replay   {fmt(scores['replay'])}")
         if args.tracks_out is not None:
             print(f"  tracks: {len(res.tracks_rows)} rows to {args.tracks_out}")
-    return EXIT_FAILURE if not res.config_changes and not res.identical else EXIT_OK
+    return EXIT_FAILURE if res.exact_record and not res.config_changes and not res.identical else EXIT_OK
 
 
 def _recover(args: argparse.Namespace) -> int:

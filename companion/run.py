@@ -137,7 +137,7 @@ def run_offline(
                 from logs.recorder import CodedFrames, flight_metadata
 
                 if recorder.open(flight_metadata(src.info, pipeline.config, recorder.config)):
-                    coded = frames = CodedFrames(src, recorder.config.jpeg_quality)
+                    coded = frames = CodedFrames(src, recorder.config.jpeg_quality, exact=recorder.config.exact_replay)
             diag_at = time.monotonic()
             for item in frames:
                 frame, jpeg = item if isinstance(item, tuple) else (item, None)

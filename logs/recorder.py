@@ -75,6 +75,9 @@ class RecorderConfig:
     compresses the small topics better, but the open chunk is what a crash loses and a reader
     holds in memory. ``flush_interval_s``: at most this much is lost on a kill (<= 1 s).
     ``max_queue_bytes``: how far the writer may fall behind before items are dropped.
+    ``exact_replay``: the pipeline tracks the luma of the recorded JPEG, so replay reproduces
+    the tracks exactly; False feeds it the camera's own pixels (tracking as without ``--log``,
+    which matters at low qualities, see docs/benchmarks.md) and replay only approximates.
     """
 
     out_dir: Path = Path("flights")
@@ -85,6 +88,7 @@ class RecorderConfig:
     max_queue_bytes: int = 64 << 20
     compression: str = "zstd"
     fsync: bool = True
+    exact_replay: bool = True
 
     def __post_init__(self) -> None:
         o = "RecorderConfig"
@@ -131,9 +135,10 @@ class CodedFrames:
 
     _END = object()
 
-    def __init__(self, frames: Iterable[Frame], quality: int, depth: int = 3) -> None:
+    def __init__(self, frames: Iterable[Frame], quality: int, depth: int = 3, exact: bool = True) -> None:
         self._src = iter(frames)
         self._quality = quality
+        self._exact = exact
         self._q: "queue.Queue[object]" = queue.Queue(maxsize=depth)
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="jpeg-codec", daemon=True)
@@ -151,7 +156,7 @@ class CodedFrames:
     def _run(self) -> None:
         try:
             for frame in self._src:
-                if not self._put(code_frame(frame, self._quality)):
+                if not self._put(code_frame(frame, self._quality, self._exact)):
                     return
         except BaseException as e:  # handed to the consumer, raised there
             self._put(("error", e))
@@ -176,8 +181,9 @@ class CodedFrames:
         self._thread.join(2.0)
 
 
-def code_frame(frame: Frame, quality: int) -> tuple[Frame, bytes | None]:
+def code_frame(frame: Frame, quality: int, exact: bool = True) -> tuple[Frame, bytes | None]:
     """One frame through the recorder's codec: (the pipeline's frame, the JPEG to record).
+    ``exact`` False leaves the pipeline's frame as it came (replay then approximates).
 
     An image JPEG cannot hold (e.g. 4 channels) passes through uncoded: the pipeline then
     judges it as it would unrecorded (a vision error), and the record keeps no image."""
@@ -188,7 +194,7 @@ def code_frame(frame: Frame, quality: int) -> tuple[Frame, bytes | None]:
         jpeg = encode_jpeg(img, quality)
     except (cv2.error, ValueError):
         return frame, None
-    return Frame(frame.index, frame.t_ns, pipeline_image(jpeg)), jpeg
+    return (Frame(frame.index, frame.t_ns, pipeline_image(jpeg)) if exact else frame), jpeg
 
 
 @dataclass(frozen=True, slots=True)
@@ -529,7 +535,9 @@ def flight_metadata(source_info: Any, pipeline_config: Any, recorder_config: Rec
             cam["K"] = np.asarray(camera.k() if callable(camera.k) else camera.k, float).tolist()
         except Exception:  # intrinsics are a convenience; the config fields are recorded anyway
             pass
-    image = {"pipeline_input": "luma of the recorded JPEG (cv2.imdecode IMREAD_GRAYSCALE)", "quality": recorder_config.jpeg_quality,
+    image = {"pipeline_input": "luma of the recorded JPEG (cv2.imdecode IMREAD_GRAYSCALE)" if recorder_config.exact_replay
+             else "the source's pixels (not recorded: replay approximates)", "exact_replay": recorder_config.exact_replay,
+             "quality": recorder_config.jpeg_quality,
              "every": recorder_config.image_every, "opencv": cv2.__version__}
     return {"config": config, "versions": package_versions(), "camera": cam, "source": src, "image": image,
             "run": {"command": command if command is not None else sys.argv, "pid": os.getpid()}}

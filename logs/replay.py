@@ -58,7 +58,9 @@ class RecordedFlight:
         self.fps = float(src.get("fps") or 25.0)
         self.size_px = tuple(src.get("size_px") or (0, 0))
         self.n_frames: int | None = None
-        self.image_every = int((self._meta("image") or {}).get("every", 1))
+        image = self._meta("image") or {}
+        self.image_every = int(image.get("every", 1))
+        self.exact = bool(image.get("exact_replay", True))  # the live pipeline tracked the recorded JPEG
         self._last_prior: tuple[int, Any] | None = None
 
     def _meta(self, name: str) -> dict:
@@ -157,6 +159,7 @@ class ReplayResult:
     tracks_rows: list[str] = field(default_factory=list)
     recorded_tracks_rows: list[str] = field(default_factory=list)
     gt_lines: list[str] = field(default_factory=list)
+    exact_record: bool = True  # recorded with exact_replay: the pipeline saw what the record holds
 
     def metrics(self) -> dict | None:
         """bench.score's metrics of the recorded and the replayed tracks, for simulated flights."""
@@ -168,10 +171,11 @@ class ReplayResult:
 
     @property
     def identical(self) -> bool:
-        return self.frames > 0 and self.frames_differing == 0 and self.frames_without_image == 0
+        return self.exact_record and self.frames > 0 and self.frames_differing == 0 and self.frames_without_image == 0
 
     def as_dict(self) -> dict:
         return {"frames": self.frames, "frames_without_image": self.frames_without_image, "identical": self.identical,
+                "exact_record": self.exact_record,
                 "frames_differing": self.frames_differing, "first_differences": self.first_differences,
                 "recorded_track_ids": len(self.recorded_ids), "replay_track_ids": len(self.replay_ids),
                 "recorded_rows": self.recorded_rows, "replay_rows": self.replay_rows,
@@ -195,7 +199,7 @@ def replay(path: Path, override: dict | None = None, *, on_frame: Callable[[int]
     recorded_cfg = rec.pipeline_config
     cfg_dict = merge(recorded_cfg, override or {})
     cfg = from_dict(PipelineConfig, cfg_dict)
-    out = ReplayResult(config_changes=config_changes(recorded_cfg, to_dict(cfg)))
+    out = ReplayResult(config_changes=config_changes(recorded_cfg, to_dict(cfg)), exact_record=rec.exact)
     ids = itertools.count(1)
     pipeline = Pipeline(cfg, ids=ids)
     for r in rec.recorded():

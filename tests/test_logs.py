@@ -402,3 +402,28 @@ def test_an_unwritable_log_folder_is_one_error_and_the_run_goes_on(tmp_path: Pat
     assert out.getvalue().count("\n") == 1 and "cannot start recording" in out.getvalue()
     assert rec.record_frame(FrameRecord(0, 0, (64, 48), None, _result(0, ()))) is False
     assert rec.close().dropped == {"frames": 1}
+
+
+def test_an_inexact_record_tracks_the_cameras_pixels_and_replay_says_it_approximates(tmp_path: Path) -> None:
+    from logs.recorder import CodedFrames, code_frame
+
+    rng = np.random.default_rng(5)
+    img = rng.integers(0, 255, (96, 128, 3), dtype=np.uint8)
+    f = Frame(0, 0, img)
+    same, jpeg = code_frame(f, 50, exact=False)
+    assert same is f and jpeg is not None
+    coded, _ = code_frame(f, 50)
+    assert coded.image_bgr.ndim == 2 and not np.array_equal(coded.image_bgr, cv2.cvtColor(img, cv2.COLOR_BGR2GRAY))
+    frames = CodedFrames([Frame(k, k, img) for k in range(3)], 50, exact=False)
+    assert all(fr.image_bgr is img for fr, _ in frames)
+    frames.close()
+    d = tmp_path / "imgs"
+    d.mkdir()
+    for k in range(8):
+        cv2.imwrite(str(d / f"{k:03d}.png"), np.roll(img, 2 * k, axis=1))
+    rec = FlightRecorder(RecorderConfig(out_dir=tmp_path, exact_replay=False))
+    assert run_offline(f"images:{d}", recorder=rec, out=io.StringIO()) == 0
+    out = io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(io.StringIO()):
+        assert main(["replay", str(rec.path)]) == 0  # not exact, and it says so rather than failing
+    assert "--log-inexact" in out.getvalue() and not replay(rec.path).identical
