@@ -57,9 +57,13 @@ def gt_lines(flight: Flight) -> list[str]:
     return [line for _, g in flight.topic(S.GROUND_TRUTH) for line in truth_lines(g)]
 
 
-def score_lines(gt: list[str], tracks: list[str]) -> dict:
-    """``bench.score.score_files`` on these MOTChallenge lines (written to temporary files)."""
+def score_lines(gt: list[str], tracks: list[str]) -> dict | None:
+    """``bench.score.score_files`` on these MOTChallenge lines (written to temporary files);
+    None when there is nothing to score (no vehicle in view and no track, e.g. a short record)."""
     from bench.score import score_files
+
+    if not gt and not tracks:
+        return None
 
     with tempfile.TemporaryDirectory() as d:
         g, t = Path(d) / "gt.csv", Path(d) / "tracks.csv"

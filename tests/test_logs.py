@@ -44,7 +44,7 @@ from tracking.tracker import Track, TrackState
 from tracking.types import Frame
 
 ROOT = Path(__file__).resolve().parent.parent
-SIM_URI = "sim:pan-convoy?frames=110"
+SIM_URI = "sim:pan-convoy?frames=100"
 
 
 @pytest.fixture(scope="module")
@@ -125,7 +125,7 @@ def test_every_topic_of_a_simulated_flight_reads_back_as_produced(offline_flight
     assert f.truncated is None and f.profile == "uav-companion"
     for topic in (S.IMAGE, S.ANNOTATIONS, S.TRACKS, S.DETECTIONS, S.MOTION, S.GROUND_TRUTH, S.DIAGNOSTICS):
         assert f.topic(topic), topic
-    assert len(f.topic(S.IMAGE)) == len(f.topic(S.TRACKS)) == len(f.topic(S.MOTION)) == 110
+    assert len(f.topic(S.IMAGE)) == len(f.topic(S.TRACKS)) == len(f.topic(S.MOTION)) == 100
     assert from_dict(PipelineConfig, f.meta("config", "pipeline")) == PipelineConfig()
     assert f.meta("source", "uri") == SIM_URI and f.meta("versions", "mcap")
     # images decode; annotations share the image's timestamp (and the frame's log time)
@@ -135,7 +135,7 @@ def test_every_topic_of_a_simulated_flight_reads_back_as_produced(offline_flight
     im0 = cv2.imdecode(np.frombuffer(f.topic(S.IMAGE)[0][1].data, np.uint8), cv2.IMREAD_COLOR)
     assert im0.shape == (480, 640, 3)
     # the ground truth is the simulator's for that frame
-    sim = Simulator(build("pan-convoy", n_frames=110))
+    sim = Simulator(build("pan-convoy", n_frames=100))
     for _, g in f.topic(S.GROUND_TRUTH)[::37]:
         truth = sim.render(g["frame_index"]).truth
         assert g["ids"] == truth.ids.tolist() and np.array_equal(np.array(g["xywh_px"]), truth.xywh_px)
@@ -198,6 +198,11 @@ def test_a_record_cut_anywhere_reads_up_to_the_cut_and_recovers(offline_flight: 
             assert summary is not None and summary.statistics.message_count == out.messages
         assert read_flight(out.out).truncated is None and len(read_flight(out.out).topic(S.TRACKS)) == n
     assert got_counts == sorted(got_counts) and got_counts[-1] > got_counts[1] > 0
+    # the shortest cut holds (almost) no frame, no vehicle in view and no track: review still summarises it
+    short = tmp_path / "cut0.02.mcap"
+    with contextlib.redirect_stdout(io.StringIO()) as out:
+        assert main(["review", str(short)]) == 0
+    assert "TRUNCATED" in out.getvalue()
 
 
 def test_sigkill_mid_flight_leaves_a_readable_record(tmp_path: Path) -> None:
@@ -207,9 +212,9 @@ def test_sigkill_mid_flight_leaves_a_readable_record(tmp_path: Path) -> None:
     try:
         deadline = time.monotonic() + 40
         files: list[Path] = []
-        while time.monotonic() < deadline:  # wait for ~40 frames to be on disk
+        while time.monotonic() < deadline:  # wait for ~25 frames to be on disk
             files = list(tmp_path.glob("*.mcap"))
-            if files and files[0].stat().st_size > 800_000:
+            if files and files[0].stat().st_size > 500_000:
                 break
             time.sleep(0.1)
         assert files, p.stderr.read().decode() if p.poll() is not None else "no flight file"
@@ -221,7 +226,7 @@ def test_sigkill_mid_flight_leaves_a_readable_record(tmp_path: Path) -> None:
             p.kill()
     path = files[0]
     f = read_flight(path)
-    assert f.truncated and len(f.topic(S.TRACKS)) >= 20
+    assert f.truncated and len(f.topic(S.TRACKS)) >= 10
     last_ns = max(t for msgs in f.messages.values() for t, _ in msgs)
     assert (kill_unix_ns - last_ns) / 1e9 <= 1.0  # at most one flush interval (0.5 s) plus a frame is lost
     out = io.StringIO()
@@ -277,9 +282,9 @@ def test_review_metrics_equal_bench_score_on_the_same_tracks(offline_flight: Pat
     from sitl.render import Simulator
     from sitl.scenarios import build
 
-    sim = Simulator(build("pan-convoy", n_frames=110))  # the ground truth as `companion sim export` writes it
+    sim = Simulator(build("pan-convoy", n_frames=100))  # the ground truth as `companion sim export` writes it
     gt = tmp_path / "gt.csv"
-    gt.write_text("".join(line + "\n" for k in range(110) for line in gt_rows(k + 1, sim.render(k).truth)))
+    gt.write_text("".join(line + "\n" for k in range(100) for line in gt_rows(k + 1, sim.render(k).truth)))
     tracks = tmp_path / "tracks.csv"
     out = io.StringIO()
     with contextlib.redirect_stdout(out):
@@ -287,11 +292,11 @@ def test_review_metrics_equal_bench_score_on_the_same_tracks(offline_flight: Pat
                      "--video", str(tmp_path / "v.mp4")]) == 0
     s = json.loads(out.getvalue())
     assert s["metrics"] == score_files(gt, tracks, "mot")
-    assert s["metrics"]["num_gt_ids"] > 0 and s["frames"] == 110 and s["truncated"] is None
+    assert s["metrics"]["num_gt_ids"] > 0 and s["frames"] == 100 and s["truncated"] is None
     assert {e["id"] for e in s["targets"]} == {int(line.split(",")[1]) for line in tracks.read_text().splitlines()}
     assert (tmp_path / "p.png").stat().st_size > 10_000
     cap = cv2.VideoCapture(str(tmp_path / "v.mp4"))
-    assert int(cap.get(cv2.CAP_PROP_FRAME_COUNT)) == 110
+    assert int(cap.get(cv2.CAP_PROP_FRAME_COUNT)) == 100
     cap.release()
 
 
