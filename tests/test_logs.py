@@ -75,6 +75,12 @@ def test_configs_round_trip_through_dicts_generically() -> None:
         assert from_dict(PipelineConfig, json.loads(json.dumps(to_dict(c)))) == c
     app = AppConfig(source="sim:orbit", mavlink=("udpin:127.0.0.1:0",), resize=(320, 240))
     assert from_dict(AppConfig, json.loads(json.dumps(to_dict(app)))) == app
+    from companion.mavlink import CameraLinkConfig, SigningConfig
+
+    key = bytes(range(32))
+    signed = AppConfig(source="sim:orbit", link=CameraLinkConfig(signing=SigningConfig(key)))
+    text = json.dumps(to_dict(signed))
+    assert key.hex() not in text and str(list(key)) not in text and '"key": "<redacted>"' in text  # secrets never reach a record
     with pytest.raises(ValueError, match=r"PipelineConfig.detect: unknown field\(s\) bogus"):
         from_dict(PipelineConfig, {"detect": {"bogus": 1}})
     with pytest.raises(ValueError, match="eps_px"):
