@@ -26,7 +26,6 @@ __all__ = ["published_rows", "gt_lines", "summarize", "format_summary", "write_t
 
 SUMMARY_TOPICS = (S.TRACKS, S.MOTION, S.ATTITUDE, S.POSITION, S.MAVLINK_IN, S.MAVLINK_OUT, S.DIAGNOSTICS, S.GROUND_TRUTH,
                   S.VEHICLE_FIX, S.TARGETS_FIX)
-_PUBLISH_COAST_FRAMES = 25  # tracking.tracker.PUBLISH_COAST_FRAMES, read from the record's own states
 
 
 def _published(doc: dict) -> list[dict]:
