@@ -3,8 +3,9 @@
 Why this shape:
 
 * **Never stall tracking or MAVLink.** Callers (the loop, link threads) only append to a queue
-  bounded in bytes; serialising, compressing and writing happen on the writer thread, which
-  runs at a lower priority (nice 10) so it takes the CPU tracking leaves. When
+  bounded in bytes; serialising, compressing and writing happen on the writer thread. (Not at
+  a lower OS priority: a niced thread preempted while it holds the GIL stalls the loop, which
+  measured worse under load than an equal-priority writer.) When
   the writer falls behind and the queue is full, the *new* item is dropped and counted by
   topic (a frame's messages go or stay together), so the file stays contiguous up to a gap
   and ``/diagnostics`` says how much is missing.
@@ -253,15 +254,6 @@ def package_versions() -> dict[str, str]:
     return out
 
 
-def _lower_priority(nice: int = 10) -> None:
-    """Make the calling thread yield the CPU to tracking and MAVLink (Linux: threads have their
-    own nice value). Best effort: elsewhere, or without permission, nothing changes."""
-    try:
-        os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), nice)
-    except (AttributeError, OSError):
-        pass
-
-
 _TELEMETRY_TOPICS = {"AttitudeTelemetry": S.ATTITUDE, "PositionTelemetry": S.POSITION,
                      "GimbalTelemetry": "/telemetry/gimbal", "SystemTimeTelemetry": "/telemetry/system_time"}
 
@@ -481,7 +473,6 @@ class FlightRecorder:
         self._flushes += 1
 
     def _run(self) -> None:
-        _lower_priority()
         next_flush = self._clock() + self.config.flush_interval_s
         while True:
             with self._cond:
