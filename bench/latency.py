@@ -40,7 +40,7 @@ from bench.report import BENCHMARKS_MD, provenance, write_section
 __all__ = ["run_scenario", "main"]
 
 IMAGE_HZ, GEO_HZ = 50.0, 10.0
-STAGES = ("motion", "detect", "track")
+STAGES = ("motion", "detect", "track", "learn")  # StepResult.timings_ms keys (learn: P-N learning and re-capture)
 TARGETS = {"p99_ms": 50.0, "drop_pct": 0.0, "geo_m": 5.0}
 
 
@@ -344,8 +344,9 @@ def table(results: list[Result]) -> str:
 
 def stage_table(results: list[Result]) -> str:
     """Where the pipeline's time goes: each stage's p50 / p99, and its mean share in the slowest 5% of frames."""
-    head = ("| scenario | camera | motion p50 / p99 ms | detect p50 / p99 ms | track p50 / p99 ms | slowest 5% of frames: total, motion / detect / track mean ms |\n"
-            "|---|---|---|---|---|---|\n")
+    head = ("| scenario | camera | " + " | ".join(f"{s} p50 / p99 ms" for s in STAGES)
+            + " | slowest 5% of frames: total, " + " / ".join(STAGES) + " mean ms |\n"
+            + "|---|---|" + "---|" * len(STAGES) + "---|\n")
     lines = []
     for r in results:
         st = r.stages_ms
@@ -354,7 +355,7 @@ def stage_table(results: list[Result]) -> str:
         tot = st.sum(axis=1)
         slow = st[tot >= np.percentile(tot, 95)]
         cam = "25 fps replay" if r.mode == "replay" else "rendered from telemetry"
-        cells = " | ".join(f"{np.percentile(st[:, i], 50):.1f} / {np.percentile(st[:, i], 99):.1f}" for i in range(3))
+        cells = " | ".join(f"{np.percentile(st[:, i], 50):.1f} / {np.percentile(st[:, i], 99):.1f}" for i in range(len(STAGES)))
         lines.append(f"| `sim:{r.scenario}` | {cam} | {cells} | >= {np.percentile(tot, 95):.1f}: "
                      f"{' / '.join(f'{v:.1f}' for v in slow.mean(axis=0))} |")
     return head + "\n".join(lines) + "\n"
