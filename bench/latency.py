@@ -123,7 +123,7 @@ class Result:
     pipeline_ms: np.ndarray  # of which Pipeline.step
     send_ms: np.ndarray  # status handed over -> IMAGE_STATUS at the GCS (stream schedule, sockets, the vehicle's routing)
     geo_err_m: np.ndarray
-    stages_ms: np.ndarray  # (n processed, 3) motion, detect, track
+    stages_ms: np.ndarray  # (n processed, len(STAGES)) per-stage ms
     selections: int
     statuses_matched: int
     statuses_active: int
@@ -277,7 +277,7 @@ def run_scenario(name: str, seed: int = 0, n_frames: int | None = None, mode: st
     height = float(sc.flight.alt_knots[0][1])
     notes = [] if codes == [0] else [f"app exit code {codes}"]
     return Result(name, mode, height, s.frames_in, s.frames_processed, s.frames_dropped, dt, float(n_view.mean()), int(n_view.max()),
-                  float(np.mean(tracks_n)) if tracks_n else 0.0, *parts, geo, np.array([r.stages_ms for r in rows]).reshape(-1, 3),
+                  float(np.mean(tracks_n)) if tracks_n else 0.0, *parts, geo, np.array([r.stages_ms for r in rows]).reshape(-1, len(STAGES)),
                   selections, matched, active, notes)
 
 
