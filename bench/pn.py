@@ -35,7 +35,7 @@ import cv2
 import numpy as np
 
 from bench.datasets import DatasetError, data_root, read_uav123_groundtruth, read_vivid_groundtruth, require_sequence
-from bench.report import BENCHMARKS_MD, provenance, write_section
+from bench.report import BENCHMARKS_MD, provenance, sequence_arguments, write_section
 from tracking.geometry import iou_matrix
 from tracking.learning.cascade import LearnReport
 from tracking.learning.experts import iou_with
@@ -210,15 +210,8 @@ def _row(name: str, q: dict) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from sitl.scenarios import names
-
     p = argparse.ArgumentParser(prog="python -m bench.pn", description=__doc__.splitlines()[0])
-    p.add_argument("--json", action="store_true", help="print one JSON object keyed by sequence")
-    p.add_argument("--scenarios", default=",".join(names()), help="comma-separated simulated scenarios")
-    p.add_argument("--frames", type=int, default=None, help="shorten every run (docs are then not written)")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--no-real", action="store_true", help="skip the real sequences")
-    p.add_argument("--data", type=Path, default=None, help="data root (default: $UAV_COMPANION_DATA or ../shared/data)")
+    sequence_arguments(p)
     args = p.parse_args(argv)
     cv2.setNumThreads(1)
     t0 = time.monotonic()

@@ -31,7 +31,7 @@ import cv2
 import numpy as np
 
 from bench.datasets import data_root
-from bench.report import BENCHMARKS_MD, provenance, write_section
+from bench.report import BENCHMARKS_MD, provenance, sequence_arguments, write_section
 from bench.track import RunOutput, SimClip, _fmt, _real_sequences, render_scenario, run_clip, run_source, score_peers
 from tracking.evaluation import mot_metrics, recapture_events, score_auto_initialised
 from tracking.pipeline import PipelineConfig
@@ -292,17 +292,11 @@ def targets(result: dict) -> list[str]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from sitl.scenarios import build, names
+    from sitl.scenarios import build
 
     p = argparse.ArgumentParser(prog="python -m bench.pntrack", description=__doc__.splitlines()[0])
-    p.add_argument("--json", action="store_true", help="print one JSON object keyed by sequence")
-    p.add_argument("--scenarios", default=",".join(names()), help="comma-separated simulated scenarios")
-    p.add_argument("--frames", type=int, default=None, help="shorten every run (docs are then not written)")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--no-real", action="store_true", help="skip the real sequences")
-    p.add_argument("--no-peers", action="store_true", help="skip OpenCV's trackers")
+    sequence_arguments(p, peers=True)
     p.add_argument("--no-speed", action="store_true", help="skip the speed clips")
-    p.add_argument("--data", type=Path, default=None, help="data root (default: $UAV_COMPANION_DATA or ../shared/data)")
     args = p.parse_args(argv)
     if args.frames is not None and args.frames < 2:
         print("bench.pntrack: --frames must be >= 2", file=sys.stderr)

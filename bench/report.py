@@ -91,3 +91,20 @@ def provenance(command: str, now: _dt.datetime | None = None) -> str:
         f"*Machine:* {machine}. *Date:* {now:%Y-%m-%d %H:%M %Z}. *Commit:* `{_git_commit(root)}`. "
         f"*Command:* `{command}`."
     )
+
+
+def sequence_arguments(parser, *, peers: bool = False) -> None:
+    """The options every sequence benchmark shares: ``--json``, ``--scenarios``, ``--frames``,
+    ``--seed``, ``--no-real``, ``--data`` (and ``--no-peers`` where OpenCV's trackers run)."""
+    from pathlib import Path as _Path
+
+    from sitl.scenarios import names
+
+    parser.add_argument("--json", action="store_true", help="print one JSON object keyed by sequence")
+    parser.add_argument("--scenarios", default=",".join(names()), help="comma-separated simulated scenarios")
+    parser.add_argument("--frames", type=int, default=None, help="shorten every run (docs are then not written)")
+    parser.add_argument("--seed", type=int, default=0, help="scenario seed (default 0)")
+    parser.add_argument("--no-real", action="store_true", help="skip the real sequences")
+    if peers:
+        parser.add_argument("--no-peers", action="store_true", help="skip OpenCV's trackers")
+    parser.add_argument("--data", type=_Path, default=None, help="data root (default: $UAV_COMPANION_DATA or ../shared/data)")

@@ -25,7 +25,7 @@ import cv2
 import numpy as np
 
 from bench.datasets import DatasetError, data_root, read_uav123_groundtruth, read_vivid_groundtruth, require_sequence
-from bench.report import BENCHMARKS_MD, provenance, write_section
+from bench.report import BENCHMARKS_MD, provenance, sequence_arguments, write_section
 from tracking.evaluation import mot_metrics, score_auto_initialised, score_single_target
 from tracking.motion import HomographyPrior
 from tracking.pipeline import Pipeline, PipelineConfig
@@ -226,16 +226,8 @@ def _fmt(v, spec: str = ".2f") -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from sitl.scenarios import names
-
     p = argparse.ArgumentParser(prog="python -m bench.track", description=__doc__.splitlines()[0])
-    p.add_argument("--json", action="store_true", help="print one JSON object keyed by sequence")
-    p.add_argument("--scenarios", default=",".join(names()), help="comma-separated simulated scenarios")
-    p.add_argument("--frames", type=int, default=None, help="shorten every run (docs are then not written)")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--no-real", action="store_true", help="skip the real sequences")
-    p.add_argument("--no-peers", action="store_true", help="skip OpenCV's trackers")
-    p.add_argument("--data", type=Path, default=None, help="data root (default: $UAV_COMPANION_DATA or ../shared/data)")
+    sequence_arguments(p, peers=True)
     args = p.parse_args(argv)
     cv2.setNumThreads(1)
     result: dict[str, dict] = {}
