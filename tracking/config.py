@@ -7,9 +7,21 @@ Errors name the field, its value and the allowed range, so a bad TOML line is ea
 
 from __future__ import annotations
 
+import math
+import numbers
 from dataclasses import dataclass
 
 __all__ = ["MotionConfig", "DetectConfig"]
+
+
+def _finite(v: object) -> bool:
+    """A real, finite number (not a bool): what most numeric config fields must be."""
+    return isinstance(v, numbers.Real) and not isinstance(v, bool) and math.isfinite(v)
+
+
+def _int(v: object) -> bool:
+    """An integer (not a bool)."""
+    return isinstance(v, numbers.Integral) and not isinstance(v, bool)
 
 
 def _require(obj: object, name: str, ok: bool, allowed: str) -> None:

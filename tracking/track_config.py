@@ -7,17 +7,11 @@ authors' code), and errors name the field, its value and the allowed range.
 
 from __future__ import annotations
 
-import math
-import numbers
 from dataclasses import dataclass, field
 
-from tracking.config import _require
+from tracking.config import _finite, _require
 
 __all__ = ["AssociationConfig", "KalmanConfig", "TrackerConfig"]
-
-
-def _finite(v: object) -> bool:
-    return isinstance(v, numbers.Real) and not isinstance(v, bool) and math.isfinite(v)
 
 
 @dataclass(frozen=True, slots=True)

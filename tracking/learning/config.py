@@ -8,11 +8,10 @@ were checked with ``tests/learning/perf_search.py``.
 
 from __future__ import annotations
 
-import math
 import numbers
 from dataclasses import dataclass, field
 
-from tracking.config import _require
+from tracking.config import _finite, _int, _require
 
 __all__ = [
     "PatchConfig",
@@ -24,14 +23,6 @@ __all__ = [
     "ReacquireConfig",
     "LearningConfig",
 ]
-
-
-def _finite(v: object) -> bool:
-    return isinstance(v, numbers.Real) and not isinstance(v, bool) and math.isfinite(v)
-
-
-def _int(v: object) -> bool:
-    return isinstance(v, numbers.Integral) and not isinstance(v, bool)
 
 
 @dataclass(frozen=True, slots=True)
