@@ -60,7 +60,9 @@ def offline_flight(tmp_path_factory) -> Path:
 def live_flight(tmp_path_factory) -> Path:
     d = tmp_path_factory.mktemp("live")
     rec = FlightRecorder(RecorderConfig(out_dir=d))
-    assert run_builtin_demo("pan-convoy", n_frames=130, out=io.StringIO(), install_signal_handlers=False, recorder=rec) == 0
+    # The convoy enters at about frame 47 and takes ~30 frames to confirm; a real-time flight on a
+    # loaded machine starts late and drops frames (130 frames once confirmed nothing in CI).
+    assert run_builtin_demo("pan-convoy", n_frames=200, out=io.StringIO(), install_signal_handlers=False, recorder=rec) == 0
     assert rec.error is None
     return rec.path
 
