@@ -120,7 +120,7 @@ class Result:
     latency_ms: np.ndarray  # capture -> first IMAGE_STATUS at the GCS, per matched frame
     camera_ms: np.ndarray  # capture -> the frame reaches the loop (the simulated camera: pose lag + rendering)
     loop_ms: np.ndarray  # the frame reaches the loop -> its status is handed to the MAVLink camera
-    pipeline_ms: np.ndarray  # of which Pipeline.step
+    pipeline_ms: np.ndarray  # of which Pipeline.track (learning runs after the status is out)
     send_ms: np.ndarray  # status handed over -> IMAGE_STATUS at the GCS (stream schedule, sockets, the vehicle's routing)
     geo_err_m: np.ndarray
     stages_ms: np.ndarray  # (n processed, len(STAGES)) per-stage ms
@@ -233,7 +233,7 @@ def run_scenario(name: str, seed: int = 0, n_frames: int | None = None, mode: st
                 tn, te = truth.centre_ne_m[i]  # type: ignore[attr-defined]
                 geo = math.hypot(float(n) - tn, float(e) - te)
         tm = r.result.timings_ms
-        rows.append(_FrameRow(r.frame.index, r.frame.t_ns / 1e9, r.received_s, done, float(tm.get("total", math.nan)), rect, latlon, geo, n_view,
+        rows.append(_FrameRow(r.frame.index, r.frame.t_ns / 1e9, r.received_s, done, float(tm.get("total", math.nan)) - float(tm.get("learn", 0.0)), rect, latlon, geo, n_view,
                               tuple(float(tm.get(k, math.nan)) for k in STAGES)))  # type: ignore[arg-type]
 
     app = App(cfg, out=out, scenario=sc if source is None else None, source=source, observer=observe, stop_event=stop)
@@ -329,7 +329,7 @@ def _pct(a: np.ndarray, q: float) -> str:
 
 def table(results: list[Result]) -> str:
     head = ("| scenario | camera | height | frames rendered / processed | dropped | targets in view (mean / max) | capture → status at GCS p50 / p99 ms "
-            "| camera: capture → frame in (sim: pose lag + render) | frame in → status out | of which pipeline | status out → GCS | frames matched | GEO error median / p95 / max m (n) |\n"
+            "| camera: capture → frame in (sim: pose lag + render) | frame in → status out | of which Pipeline.track | status out → GCS | frames matched | GEO error median / p95 / max m (n) |\n"
             "|---|---|---|---|---|---|---|---|---|---|---|---|---|\n")
     lines = []
     for r in results:
@@ -399,7 +399,7 @@ def main(argv: list[str] | None = None) -> int:
                    "in real time at 640x480, 25 fps, the camera rendered from the vehicle's telemetry. The ground station selects a "
                    f"moving vehicle with TRACK_RECTANGLE and asks for IMAGE_STATUS at {IMAGE_HZ:g} Hz, GEO_STATUS at {GEO_HZ:g} Hz. "
                    "Latency: frame capture (the pose instant) to the first IMAGE_STATUS describing that frame at the ground station; "
-                   "*rest* = latency minus the pipeline's own time (rendering the frame, hand-over, the stream schedule, sockets). "
+                   "*rest* = latency minus the pipeline's own time (rendering the frame, hand-over, the stream schedule, sockets). The app reports each frame once `Pipeline.track` returns and learns from it afterwards (`Pipeline.learn`), so learning delays a frame only when the previous one's learning is still running as it arrives (in *frame in → status out*). "
                    "Targets: p99 <= 50 ms, no drops at 25 fps with up to 10 targets, GEO error <= 5 m at 100 m.\n\n"
                    + provenance(cmd) + "\n\n" + text)
         write_section(BENCHMARKS_MD, "bench.latency", section)

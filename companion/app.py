@@ -854,7 +854,7 @@ class App:
             with self._lock:
                 self._prior_counts[prior.why.value] += 1
                 self._last_prior = prior.why.value + (f" ({prior.detail})" if prior.detail and prior.prior is None else "")
-            result = self._pipeline.step(frame, prior.prior)
+            result = self._pipeline.track(frame, prior.prior)
             self._prev_t_s = t_s
             h = result.motion.H if result.motion is not None and result.motion.ok else None
             sel = self._selector.update(result.tracks, h, t_s)
@@ -864,8 +864,14 @@ class App:
             self._record(frame, jpeg, None, None, None, None, now, f"{type(e).__name__}: {e}"[:200])
             return
         if self.camera is not None:
-            self.camera.set_target(status)
+            self.camera.set_target(status)  # reported now: learning from this frame changes nothing in it
         processed_s = self._clock()
+        try:
+            result = self._pipeline.learn(result)
+        except Exception as e:  # as above: its status went out, but the record says it failed
+            self._vision_error(e, now, t_s)
+            self._record(frame, jpeg, None, None, None, None, now, f"{type(e).__name__}: {e}"[:200])
+            return
         self._record(frame, jpeg, result, prior, sel, status, now)
         confirmed = [t for t in result.tracks if t.state in _PUBLISHED]
         with self._lock:

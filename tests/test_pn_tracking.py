@@ -78,3 +78,35 @@ def test_two_look_alike_cars_crossing_keep_their_ids() -> None:
         n_seen = int((gt[:, 1] == vid).sum())
         assert len(ids) >= 0.8 * n_seen, f"vehicle {vid} covered in only {len(ids)}/{n_seen} frames"
         assert len(set(ids)) == 1, f"vehicle {vid} changed ID while crossing: {sorted(set(ids))}"
+
+
+def test_track_then_learn_is_step_and_a_scan_recapture_shows_next_frame() -> None:
+    """The real-time path (report ``track``'s result, ``learn`` afterwards, or let the next
+    ``track`` do it) gives the very tracks ``step`` gives; a target the full-frame scan finds
+    is tracked from the next frame on (out-of-view: vehicle 2 comes back at about frame 212)."""
+    sc = scenarios.build("out-of-view", seed=0, n_frames=220)
+    sim, tel = Simulator(sc), telemetry_at_frames(sc)
+    r_bc = sc.flight.mount.r_body_from_cam()
+    whole, split = Pipeline(), Pipeline()
+    scan_found: list[tuple[int, int]] = []
+    ids_at: list[set[int]] = []
+    for k in range(sc.n_frames):
+        f = sim.render(k)
+        prior = HomographyPrior(homography_prior(sim.k, r_bc, tel[k - 1], tel[k]), confident=True) if k else None
+        frame = Frame(k, f.t_ns, f.image_bgr)
+        a = whole.step(frame, prior)
+        b = split.track(frame, prior)
+        assert b.lessons == {} and b.timings_ms["learn"] == 0.0
+        tracked = [(t.id, t.state, t.xywh_px) for t in b.tracks]
+        assert tracked == [(t.id, t.state, t.xywh_px) for t in a.tracks], f"frame {k}"
+        ids_at.append({t.id for t in b.tracks})
+        if k % 3:  # every third frame the next track() learns what is owed
+            learnt = split.learn(b)
+            assert split.learn(learnt) is learnt  # nothing owed twice
+            assert learnt.tracks is b.tracks and set(learnt.lessons) == set(a.lessons) and learnt.recaptured == a.recaptured
+            scan_found += [(k, tid) for tid in learnt.recaptured if tid not in b.recaptured]
+        elif a.recaptured != b.recaptured:
+            scan_found += [(k, tid) for tid in a.recaptured if tid not in b.recaptured]
+    assert scan_found, "the scan re-captured nothing: the premise of the test"
+    for k, tid in scan_found:
+        assert tid not in ids_at[k] and (k + 1 >= len(ids_at) or tid in ids_at[k + 1]), (k, tid)

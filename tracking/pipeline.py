@@ -6,10 +6,17 @@ tracks the association left without a detection → P-N learning → re-capture 
 targets) and returns a :class:`StepResult`. ``PipelineConfig(learning=None)`` is the paper's
 MTD baseline (no appearance models). Timings are measured with an injected clock, which
 never changes results, so replays and tests stay deterministic.
+
+``step`` is ``track`` then ``learn``. A real-time caller publishes what ``track`` returns and
+calls ``learn`` afterwards: nothing in this frame's tracks depends on learning, so the
+appearance models (and the full-frame scans for lost targets) stay off the capture → report
+path. A lost target that ``learn`` re-captures is restored in the tracker and shows in the
+next frame's tracks, on either path, so both give the same results.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import time
 from dataclasses import dataclass, field
@@ -50,7 +57,9 @@ class StepResult:
     ``blobs`` are this frame's raw clusters; ``detections`` those that passed persistency.
     ``motion`` is None on the first frame (nothing to compare with). ``lessons`` are this
     frame's P-N updates by track ID; ``recaptured`` the IDs of lost targets restored this
-    frame (a detection claimed by, or a full-frame scan finding, a lost target).
+    frame: claimed by a detection (in ``tracks`` already) or found by the full-frame scan
+    (tracked from the next frame on, see the module docstring). Until :meth:`Pipeline.learn`
+    has run, ``lessons`` is empty, ``recaptured`` holds only the claims and the learn time is 0.
     """
 
     frame_index: int
@@ -86,6 +95,7 @@ class Pipeline:
         self._last_dt_ns: int | None = None
         self._candidates = CandidateSet()
         self._pool = ModelPool(self.config.learning) if self.config.learning is not None else None
+        self._pending: tuple[StepResult, np.ndarray, tuple[Track, ...], tuple[Track, ...]] | None = None  # owed a learn
 
     def _motion_seed(self, t_ns: int) -> HomographyPrior | None:
         """The last homography as a (non-confident) seed, when the frame rate held steady."""
@@ -100,7 +110,17 @@ class Pipeline:
         """Process one frame; ``prior`` is the previous→this frame homography from telemetry.
 
         Without one, the last frame pair's homography seeds LK (see ``seed_with_last_motion``).
+        The same as :meth:`track` followed by :meth:`learn`.
         """
+        return self.learn(self.track(frame, prior))
+
+    def track(self, frame: Frame, prior: HomographyPrior | None = None) -> StepResult:
+        """Motion, detection and tracking of one frame: its tracks, final once this returns.
+
+        Learning from it is left for :meth:`learn` (run first, if still owed, by the next call).
+        """
+        if self._pending is not None:
+            self.learn(self._pending[0])
         t0 = self._clock()
         grey = to_grey(frame.image_bgr)
         size = (grey.shape[1], grey.shape[0])
@@ -118,24 +138,44 @@ class Pipeline:
         dt_s = 0.0 if self._prev_t_ns is None else max(frame.t_ns - self._prev_t_ns, 0) * 1e-9
         if self._pool is not None and self._prev_grey is not None and self._prev_grey.shape != grey.shape:
             self._pool = ModelPool(self.config.learning)  # models are bound to the image size
-        pool, lessons, recaptured = self._pool, {}, ()
+        pool = self._pool
         if pool is None:
             tracks = self._tracker.update(detections, h, dt_s, size)
-            t3 = t4 = self._clock()
         else:
             pool.begin_frame(h, dt_s)
             tracks = self._tracker.update(detections, h, dt_s, size, search=pool.search(grey, self._prev_grey),
                                           claim=pool.claim(grey))
-            t3 = self._clock()
-            lessons = pool.update(grey, tracks, self._tracker.removed, frame.t_ns, self._tracker.dropped)
-            for tid, box in pool.recapture(grey, tracks):
-                self._tracker.restore(tid, box)
-            tracks, recaptured = self._tracker.tracks, tuple(pool.revived)
-            t4 = self._clock()
+        t3 = self._clock()
         same_size = self._prev_grey is not None and self._prev_grey.shape == grey.shape
         self._last_h = h if same_size else None
         self._last_dt_ns = None if self._prev_t_ns is None else frame.t_ns - self._prev_t_ns
         self._prev_grey, self._prev_t_ns = grey, frame.t_ns
         timings = {"motion": (t1 - t0) * 1e3, "detect": (t2 - t1) * 1e3, "track": (t3 - t2) * 1e3,
-                   "learn": (t4 - t3) * 1e3, "total": (t4 - t0) * 1e3}
-        return StepResult(frame.index, frame.t_ns, motion, blobs, detections, tracks, timings, lessons, recaptured)
+                   "learn": 0.0, "total": (t3 - t0) * 1e3}
+        claimed = tuple(pool.revived) if pool is not None else ()
+        result = StepResult(frame.index, frame.t_ns, motion, blobs, detections, tracks, timings, {}, claimed)
+        if pool is not None:
+            self._pending = (result, grey, self._tracker.removed, self._tracker.dropped)
+        return result
+
+    def learn(self, result: StepResult) -> StepResult:
+        """P-N learning from the frame :meth:`track` just returned, and one chunk of re-capture
+        scan; ``result`` completed with the lessons, the re-captured IDs and the learn time.
+
+        Idempotent: a result already learnt from (or with learning off) comes back unchanged.
+        """
+        if self._pending is None or self._pending[0] is not result:
+            return result
+        _, grey, removed, dropped = self._pending
+        self._pending = None
+        pool = self._pool
+        assert pool is not None
+        t3 = self._clock()
+        lessons = pool.update(grey, result.tracks, removed, result.t_ns, dropped)
+        for tid, box in pool.recapture(grey, result.tracks):
+            self._tracker.restore(tid, box)  # tracked from the next frame on
+        t4 = self._clock()
+        timings = dict(result.timings_ms)
+        timings["learn"] = (t4 - t3) * 1e3
+        timings["total"] += timings["learn"]
+        return dataclasses.replace(result, timings_ms=timings, lessons=lessons, recaptured=tuple(pool.revived))
