@@ -298,13 +298,19 @@ class TargetModel:
         wrong = sr < c.threshold + c.update_margin if positive else sr > c.threshold - c.update_margin
         return wrong & novel
 
+    def observe(self, xywh_px: np.ndarray) -> None:
+        """Where the target was seen (an "Object" frame's detection), learnt from or not: the
+        start of the next frame's median flow and the size searches look at."""
+        self.last_xywh_px = np.asarray(xywh_px, float).reshape(4)
+        self.learnt_wh_px = self.last_xywh_px[2:].copy()
+
     def learn(self, frame: Frame, positive_xywh_px: np.ndarray,
               negatives_xywh_px: np.ndarray | None = None,
               track_xywh_px: np.ndarray | None = None) -> LearnReport:
         """One "Object" frame: P-expert windows around ``positive_xywh_px`` (the associated
         detection), N-expert windows the ferns wrongly accept, and the other targets' boxes
         ``negatives_xywh_px`` as negatives. Bootstrapped: only samples the model gets wrong (or
-        within the update margin) are added. Sets ``last_xywh_px``.
+        within the update margin) are added. Calls :meth:`observe` with the detection.
 
         ``track_xywh_px`` (the track's filtered box) widens "where the target is" for the
         N-expert: a window is negative only if it overlaps neither the detection nor the track
@@ -314,8 +320,7 @@ class TargetModel:
         pos = snap_box(positive_xywh_px, self.image_wh_px)
         if pos is None:
             return LearnReport(0, 0, 0, 0)
-        self.last_xywh_px = np.asarray(positive_xywh_px, float).reshape(4)
-        self.learnt_wh_px = self.last_xywh_px[2:].copy()
+        self.observe(positive_xywh_px)
         gw, gh = self.grid.base_wh_px
         if abs(np.log((pos[2] / pos[3]) / (gw / gh))) > np.log(cfg.scanner.regrid_aspect):
             grid = build_grid((pos[2], pos[3]), self.image_wh_px, cfg.scanner)

@@ -332,8 +332,22 @@ class LearningConfig:
     # Variance filter: windows below this fraction of the birth patch's grey-level variance
     # are rejected (paper: one half); lower keeps bland looks of the target, passes more ground.
     min_var_frac: float = 0.5
+    # Work per frame, so a frame's cost stays bounded however many targets are in view: at most
+    # this many P-N lessons (each ~3 ms at 640x480; the targets that learnt longest ago first,
+    # so with more "Object" targets each learns every few frames) and model births (~8 ms each:
+    # the warped positives; a target not born this frame is born at its next "Object" frame).
+    # 0 = no limit. Counts, not a time budget: results never depend on the machine's speed.
+    # Measured on the simulated scenarios (full system, seed 0): one birth per frame changed
+    # nothing; 3 lessons moved IDF1 by -0.08 (out-of-view), -0.06 (pan-convoy), 0.00
+    # (occlusion) against no cap, but without a cap pan-convoy's 8 targets (with learning
+    # already after the report, Pipeline.learn) overran 25 fps frames: p99 57-60 ms and 4-7
+    # drops in 600 frames, against 27-45 ms and none with 3 (bench.latency).
+    max_lessons_per_frame: int = 3
+    max_births_per_frame: int = 1
 
     def __post_init__(self) -> None:
         _require(self, "min_var_frac", _finite(self.min_var_frac) and 0 <= self.min_var_frac <= 1, "in [0, 1]")
         _require(self, "seed", _int(self.seed) and self.seed >= 0, "an int >= 0")
+        for name in ("max_lessons_per_frame", "max_births_per_frame"):
+            _require(self, name, _int(getattr(self, name)) and getattr(self, name) >= 0, "an int >= 0 (0 = no limit)")
 

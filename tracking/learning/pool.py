@@ -11,7 +11,9 @@
    confirmed on a detection, every "Object" frame teaches it (P-expert: the associated
    detection; N-expert: the windows it wrongly accepts; the other live targets' boxes), and
    the model of a removed track becomes *lost*; lost models expire after ``lost_timeout_s``
-   or beyond ``max_lost`` (oldest first);
+   or beyond ``max_lost`` (oldest first). Births and lessons per frame are capped
+   (``max_births_per_frame``, ``max_lessons_per_frame``; the targets that learnt longest ago
+   go first), so a frame's cost does not grow with the number of targets in view;
 4. ``recapture(grey, tracks)`` advances the full-frame scan of ``scans_per_frame`` lost
    targets by one chunk each (round robin) and returns the ones found away from live tracks,
    for the tracker to restore under their old IDs.
@@ -97,6 +99,8 @@ class ModelPool:
         self.models: dict[int, TargetModel] = {}
         self.lost: dict[int, LostTarget] = {}  # insertion order = order lost
         self._scan_cursor = 0
+        self._frame = 0  # update() calls, the clock of ``_learnt_at``
+        self._learnt_at: dict[int, int] = {}  # track ID -> frame of its last lesson (or birth)
         self.revived: list[int] = []  # IDs restored this frame (claims and scans), see begin_frame
 
     def begin_frame(self, h_prev_to_cur: np.ndarray | None, dt_s: float) -> None:
@@ -163,21 +167,36 @@ class ModelPool:
         while len(self.lost) > rc.max_lost:
             del self.lost[next(iter(self.lost))]
 
+        self._frame += 1
         lessons: dict[int, LearnReport] = {}
         boxes = np.array([t.xywh_px for t in tracks], float).reshape(-1, 4)
-        for i, t in enumerate(tracks):
-            if t.state is not TrackState.CONFIRMED or t.measured_xywh_px is None or not should_learn(t.action, t.searched):
-                continue
-            det = np.asarray(t.measured_xywh_px, float)
-            model = self.models.get(t.id)
-            if model is None:
-                try:
-                    self.models[t.id] = TargetModel.init(grey, det, self._rng(t.id), self.config)
-                except ValueError:  # box too small or not inside the image: try again next frame
-                    pass
-                continue
+        due = [i for i, t in enumerate(tracks) if t.state is TrackState.CONFIRMED and t.measured_xywh_px is not None
+               and should_learn(t.action, t.searched)]
+        births = [i for i in due if tracks[i].id not in self.models]
+        taught = [i for i in due if tracks[i].id in self.models]
+        cfg = self.config
+        if cfg.max_births_per_frame:
+            births = births[:cfg.max_births_per_frame]  # tracks come in ID order: the oldest first
+        if cfg.max_lessons_per_frame and len(taught) > cfg.max_lessons_per_frame:
+            taught = sorted(taught, key=lambda i: (self._learnt_at.get(tracks[i].id, -1), tracks[i].id))
+            for i in taught[cfg.max_lessons_per_frame:]:  # not taught this frame, but seen
+                self.models[tracks[i].id].observe(np.asarray(tracks[i].measured_xywh_px, float))
+            taught = sorted(taught[:cfg.max_lessons_per_frame])
+        for i in births:
+            t = tracks[i]
+            try:
+                self.models[t.id] = TargetModel.init(grey, np.asarray(t.measured_xywh_px, float), self._rng(t.id), self.config)
+                self._learnt_at[t.id] = self._frame
+            except ValueError:  # box too small or not inside the image: try again next frame
+                pass
+        for i in taught:
+            t = tracks[i]
             others = np.delete(boxes, i, axis=0)
-            lessons[t.id] = model.learn(grey, det, others, np.asarray(t.xywh_px, float))
+            lessons[t.id] = self.models[t.id].learn(grey, np.asarray(t.measured_xywh_px, float), others,
+                                                    np.asarray(t.xywh_px, float))
+            self._learnt_at[t.id] = self._frame
+        for tid in [tid for tid in self._learnt_at if tid not in self.models]:
+            del self._learnt_at[tid]
         return lessons
 
     # ------------------------------------------------------------------ re-capture
