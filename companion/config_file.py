@@ -1,6 +1,7 @@
 """``--config FILE.toml``: TOML tables mapped onto the nested frozen config dataclasses.
 
-The mapping is generic, driven by each dataclass's field types (``typing.get_type_hints``): a
+The mapping is generic, driven by each dataclass's field types (``typing.get_type_hints``;
+the type rules are :func:`logs.configio.convert`, shared with the flight record's config): a
 field whose type is a dataclass takes a TOML table and recurses, so a sub-config added to
 :class:`tracking.pipeline.PipelineConfig` (or anywhere else) is configurable without touching
 this module. Scalars are checked against the field's type (an int is accepted for a float, a
@@ -17,21 +18,18 @@ Bytes have no TOML form; :class:`companion.mavlink.SigningConfig` is given as a 
 from __future__ import annotations
 
 import dataclasses
-import enum
 import tomllib
-import types
 import typing
 from pathlib import Path
 from typing import Any, Mapping
+
+from logs.configio import convert, type_name
 
 __all__ = ["ConfigError", "load_toml", "build", "load_config"]
 
 
 class ConfigError(ValueError):
     """A config file problem; ``str()`` is one line naming the file and key."""
-
-
-_MISSING = object()
 
 
 def load_toml(path: Path | str) -> dict[str, Any]:
@@ -50,72 +48,9 @@ def load_toml(path: Path | str) -> dict[str, Any]:
         raise ConfigError(f"config {str(p)!r}: not valid TOML: not UTF-8 text") from None
 
 
-def _type_name(tp: Any) -> str:
-    origin = typing.get_origin(tp)
-    if origin in (typing.Union, types.UnionType):
-        return " or ".join(_type_name(a) for a in typing.get_args(tp) if a is not type(None))
-    if origin is tuple:
-        return "an array"
-    if isinstance(tp, type) and issubclass(tp, enum.Enum):
-        return "one of " + ", ".join(repr(m.value) for m in tp)
-    if dataclasses.is_dataclass(tp):
-        return "a table"
-    return {int: "an integer", float: "a number", str: "a string", bool: "true or false", bytes: "bytes"}.get(tp, getattr(tp, "__name__", str(tp)))
-
-
 def _convert(tp: Any, value: Any, key: str) -> Any:
     """``value`` as parsed from TOML, converted to field type ``tp``; ConfigError naming ``key``."""
-    origin = typing.get_origin(tp)
-    if origin in (typing.Union, types.UnionType):
-        options = [a for a in typing.get_args(tp) if a is not type(None)]
-        errors = []
-        for a in options:
-            try:
-                return _convert(a, value, key)
-            except ConfigError as e:
-                errors.append(e)
-        if len(errors) == 1:
-            raise errors[0]
-        raise ConfigError(f"{key} must be {_type_name(tp)}, got {value!r}")
-    if dataclasses.is_dataclass(tp):
-        if not isinstance(value, dict):
-            raise ConfigError(f"{key} must be a table ([{key}]), got {value!r}")
-        return build(tp, value, key)  # type: ignore[arg-type]
-    if origin is tuple:
-        if not isinstance(value, list):
-            raise ConfigError(f"{key} must be an array, got {value!r}")
-        args = typing.get_args(tp)
-        if len(args) == 2 and args[1] is Ellipsis:
-            return tuple(_convert(args[0], v, f"{key}[{i}]") for i, v in enumerate(value))
-        if args and len(args) != len(value):
-            raise ConfigError(f"{key} must be an array of {len(args)} values, got {len(value)}")
-        return tuple(_convert(a, v, f"{key}[{i}]") for i, (a, v) in enumerate(zip(args, value))) if args else tuple(value)
-    if isinstance(tp, type) and issubclass(tp, enum.Enum):
-        try:
-            return tp(value)
-        except ValueError:
-            raise ConfigError(f"{key} must be {_type_name(tp)}, got {value!r}") from None
-    if tp is bool:
-        if not isinstance(value, bool):
-            raise ConfigError(f"{key} must be true or false, got {value!r}")
-        return value
-    if tp is int:
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise ConfigError(f"{key} must be an integer, got {value!r}")
-        return value
-    if tp is float:
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise ConfigError(f"{key} must be a number, got {value!r}")
-        return float(value)
-    if tp is str:
-        if not isinstance(value, str):
-            raise ConfigError(f"{key} must be a string, got {value!r}")
-        return value
-    if tp is Path:
-        if not isinstance(value, str):
-            raise ConfigError(f"{key} must be a path string, got {value!r}")
-        return Path(value)
-    raise ConfigError(f"{key} cannot be set from a config file (type {_type_name(tp)})")
+    return convert(tp, value, key, table=lambda cls, data, where: build(cls, data, where), nulls=False, error=ConfigError)
 
 
 def _signing(cls: type, data: Mapping[str, Any], where: str) -> Any:
@@ -162,7 +97,7 @@ def build(cls: type, data: Mapping[str, Any], where: str = "", overrides: Mappin
         elif name in data:
             kwargs[name] = _convert(hints[name], data[name], prefix + name)
         elif f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING:  # type: ignore[misc]
-            raise ConfigError(f"missing key {prefix}{name} ({_type_name(hints[name])})")
+            raise ConfigError(f"missing key {prefix}{name} ({type_name(hints[name])})")
     try:
         return cls(**kwargs)
     except ConfigError:

@@ -16,9 +16,9 @@ import enum
 import types
 import typing
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
-__all__ = ["to_dict", "from_dict", "merge", "REDACTED"]
+__all__ = ["to_dict", "from_dict", "merge", "convert", "type_name", "REDACTED"]
 
 REDACTED = "<redacted>"
 
@@ -44,61 +44,103 @@ def to_dict(obj: Any) -> Any:
     raise TypeError(f"cannot serialise {type(obj).__name__} {obj!r}")
 
 
-def _convert(tp: Any, value: Any, where: str, strict: bool) -> Any:
+def type_name(tp: Any) -> str:
+    """A field type in words, for error messages: ``an integer``, ``one of 'a', 'b'``..."""
+    origin = typing.get_origin(tp)
+    if origin in (typing.Union, types.UnionType):
+        return " or ".join(type_name(a) for a in typing.get_args(tp) if a is not type(None))
+    if origin is tuple:
+        return "an array"
+    if isinstance(tp, type) and issubclass(tp, enum.Enum):
+        return "one of " + ", ".join(repr(m.value) for m in tp)
+    if dataclasses.is_dataclass(tp):
+        return "a table"
+    return {int: "an integer", float: "a number", str: "a string", bool: "true or false", bytes: "bytes"}.get(
+        tp, getattr(tp, "__name__", str(tp)))
+
+
+def convert(tp: Any, value: Any, key: str, *, table: Callable[[type, dict, str], Any], nulls: bool = True,
+            error: type[ValueError] = ValueError) -> Any:
+    """``value`` (parsed JSON or TOML) as field type ``tp``; ``error`` naming ``key`` if it is not one.
+
+    The one type-driven mapping behind both the flight record (:func:`from_dict`) and the config
+    file (:func:`companion.config_file.build`): ``table(cls, value, key)`` builds a nested
+    dataclass (each front end has its own rules for tables); ``nulls`` accepts None for
+    ``X | None`` (JSON has null, TOML does not: there the key is left out for the default).
+    """
+    def fail(what: str) -> ValueError:
+        return error(f"{key} must be {what}, got {value!r}")
+
     origin = typing.get_origin(tp)
     if origin in (typing.Union, types.UnionType):
         args = typing.get_args(tp)
-        if value is None and type(None) in args:
+        if nulls and value is None and type(None) in args:
             return None
         errors = []
-        for a in args:
-            if a is type(None):
-                continue
+        for a in (a for a in args if a is not type(None)):
             try:
-                return _convert(a, value, where, strict)
-            except (TypeError, ValueError) as e:
-                errors.append(str(e))
-        raise ValueError(f"{where}: {value!r} fits none of {tp}: {'; '.join(errors)}")
+                return convert(a, value, key, table=table, nulls=nulls, error=error)
+            except ValueError as e:
+                errors.append(e)
+        if len(errors) == 1:
+            raise errors[0]
+        raise fail(type_name(tp))
     if isinstance(tp, type) and dataclasses.is_dataclass(tp):
         if not isinstance(value, dict):
-            raise ValueError(f"{where}: expected a table of {tp.__name__} fields, got {value!r}")
-        return from_dict(tp, value, strict=strict, where=where)
+            raise error(f"{key} must be a table ([{key}]), got {value!r}")
+        return table(tp, value, key)
     if isinstance(tp, type) and issubclass(tp, enum.Enum):
-        return tp(value)
+        try:
+            return tp(value)
+        except ValueError:
+            raise fail(type_name(tp)) from None
     if origin is tuple:
-        args = typing.get_args(tp)
         if not isinstance(value, (list, tuple)):
-            raise ValueError(f"{where}: expected a list, got {value!r}")
+            raise fail("an array")
+        args = typing.get_args(tp)
+        sub = dict(table=table, nulls=nulls, error=error)
         if len(args) == 2 and args[1] is Ellipsis:
-            return tuple(_convert(args[0], v, f"{where}[{i}]", strict) for i, v in enumerate(value))
-        if len(args) != len(value):
-            raise ValueError(f"{where}: expected {len(args)} values, got {len(value)}")
-        return tuple(_convert(a, v, f"{where}[{i}]", strict) for i, (a, v) in enumerate(zip(args, value)))
-    if origin in (list, dict) or tp in (list, dict):
+            return tuple(convert(args[0], v, f"{key}[{i}]", **sub) for i, v in enumerate(value))
+        if args and len(args) != len(value):
+            raise error(f"{key} must be an array of {len(args)} values, got {len(value)}")
+        return tuple(convert(a, v, f"{key}[{i}]", **sub) for i, (a, v) in enumerate(zip(args, value))) if args else tuple(value)
+    if origin is list or tp is list:
+        if not isinstance(value, list):
+            raise fail("an array")
+        return value
+    if origin is dict or tp is dict:
+        if not isinstance(value, dict):
+            raise fail("a table")
         return value
     if tp is bytes:
         if value == REDACTED:
-            raise ValueError(f"{where}: a secret was not recorded; give it again")
+            raise error(f"{key}: a secret was not recorded; give it again")
+        if not isinstance(value, list) or not all(isinstance(v, int) and not isinstance(v, bool) and 0 <= v < 256 for v in value):
+            raise fail("bytes (an array of 0-255)")
         return bytes(value)
-    if tp is float:
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise ValueError(f"{where}: expected a number, got {value!r}")
-        return float(value)
-    if tp is int:
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise ValueError(f"{where}: expected a whole number, got {value!r}")
-        return value
     if tp is bool:
         if not isinstance(value, bool):
-            raise ValueError(f"{where}: expected true or false, got {value!r}")
+            raise fail("true or false")
         return value
+    if tp is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise fail("an integer")
+        return value
+    if tp is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise fail("a number")
+        return float(value)
     if tp is str:
         if not isinstance(value, str):
-            raise ValueError(f"{where}: expected text, got {value!r}")
+            raise fail("a string")
         return value
     if tp is Path:
+        if not isinstance(value, str):
+            raise fail("a path string")
         return Path(value)
-    return value  # Any or an unannotated field: as recorded
+    if tp is Any:
+        return value
+    raise error(f"{key} cannot be set (type {type_name(tp)})")
 
 
 def from_dict(cls: type, data: dict, *, strict: bool = True, where: str | None = None) -> Any:
@@ -113,7 +155,10 @@ def from_dict(cls: type, data: dict, *, strict: bool = True, where: str | None =
     unknown = set(data) - names
     if unknown and strict:
         raise ValueError(f"{where}: unknown field(s) {', '.join(sorted(unknown))}")
-    kw = {k: _convert(hints[k], v, f"{where}.{k}", strict) for k, v in data.items() if k in names}
+    def table(tp: type, value: dict, key: str) -> Any:
+        return from_dict(tp, value, strict=strict, where=key)
+
+    kw = {k: convert(hints[k], v, f"{where}.{k}", table=table) for k, v in data.items() if k in names}
     return cls(**kw)
 
 

@@ -85,6 +85,10 @@ def test_configs_round_trip_through_dicts_generically() -> None:
     assert key.hex() not in text and str(list(key)) not in text and '"key": "<redacted>"' in text  # secrets never reach a record
     with pytest.raises(ValueError, match=r"PipelineConfig.detect: unknown field\(s\) bogus"):
         from_dict(PipelineConfig, {"detect": {"bogus": 1}})
+    # the type rules are the config file's (one mapping, logs.configio.convert), and JSON's null is None
+    with pytest.raises(ValueError, match=r"PipelineConfig.motion.max_features must be an integer, got 'many'"):
+        from_dict(PipelineConfig, {"motion": {"max_features": "many"}})
+    assert from_dict(PipelineConfig, {"learning": None}).learning is None
     with pytest.raises(ValueError, match="eps_px"):
         from_dict(PipelineConfig, {"detect": {"eps_px": "wide"}})
 
