@@ -382,3 +382,19 @@ def test_builtin_demo_flies_to_the_end_and_reports_geo_error() -> None:
     assert "demo sim:out-of-view" in text and "GEO status vs the true vehicle position: median" in text, text
     median_m = float(text.split("median ")[1].split(" m")[0])
     assert median_m < 3.0, text
+
+
+def test_a_frames_status_goes_out_before_learning_from_it() -> None:
+    """The loop hands each frame's status to the MAVLink camera as soon as ``Pipeline.track``
+    returns; ``Pipeline.learn`` runs after it, so the report never waits for learning."""
+    seen: list[tuple[float, float, float]] = []  # (status handed over, observer called, learn s)
+
+    def observe(r) -> None:
+        seen.append((r.processed_s, time.monotonic(), r.result.timings_ms["learn"] / 1e3))
+
+    app = App(AppConfig(source="sim:out-of-view", max_frames=60, progress_interval_s=0), out=io.StringIO(), observer=observe)
+    assert app.run() == 0
+    learnt = [(p, t, dl) for p, t, dl in seen if dl > 0]
+    assert len(learnt) >= 30, "the premise: most frames learn"
+    # The whole of each frame's learning lies between its hand-over and the observer call.
+    assert all(t - p >= dl - 1e-4 for p, t, dl in learnt), [(round(t - p, 4), round(dl, 4)) for p, t, dl in learnt]
