@@ -860,8 +860,7 @@ class App:
             sel = self._selector.update(result.tracks, h, t_s)
             status = self._status(sel, state, now)
         except Exception as e:  # the policy: a vision fault costs this frame, never the process
-            self._vision_error(e, now, t_s)
-            self._record(frame, jpeg, None, None, None, None, now, f"{type(e).__name__}: {e}"[:200])
+            self._vision_error(e, frame, jpeg, now)
             return
         if self.camera is not None:
             self.camera.set_target(status)  # reported now: learning from this frame changes nothing in it
@@ -869,8 +868,7 @@ class App:
         try:
             result = self._pipeline.learn(result)
         except Exception as e:  # as above: its status went out, but the record says it failed
-            self._vision_error(e, now, t_s)
-            self._record(frame, jpeg, None, None, None, None, now, f"{type(e).__name__}: {e}"[:200])
+            self._vision_error(e, frame, jpeg, now)
             return
         self._record(frame, jpeg, result, prior, sel, status, now)
         confirmed = [t for t in result.tracks if t.state in _PUBLISHED]
@@ -926,11 +924,15 @@ class App:
                                 "prior": s.prior, "telemetry_rejected": s.telemetry_rejected, "messages_in": s.messages_in,
                                 "messages_out": s.messages_out, "links": links, "target_id": s.target_id, "target_state": s.target_state.value})
 
-    def _vision_error(self, e: Exception, now_s: float, t_s: float) -> None:
+    def _vision_error(self, e: Exception, frame: Frame, jpeg: bytes | None, now_s: float) -> None:
+        """A vision fault costs this frame (recorded as failed) and the pipeline's state, never the process."""
         log.exception("frame processing failed")
+        what = f"{type(e).__name__}: {e}"[:200]
+        self._record(frame, jpeg, None, None, None, None, now_s, what)
+        t_s = frame.t_ns / 1e9
         with self._lock:
             self._vision_errors += 1
-            self._last_error = f"{type(e).__name__}: {e}"[:200]
+            self._last_error = what
             self._target_id, self._target_state = None, TargetState.IDLE
         self._selector.reset(t_s)
         self._pipeline = Pipeline(self.config.pipeline, ids=self._ids)  # IDs continue, never reused
