@@ -84,6 +84,20 @@ def test_a_blob_much_larger_than_the_track_is_a_merge_not_a_resize() -> None:
     assert b.track_action.tolist() == [TrackAction.RESIZE]
 
 
+def test_a_lone_blob_inside_an_oversized_track_shrinks_it_within_the_split_bound() -> None:
+    # The track is left 4x its car's area by an earlier merge; its car alone is the only blob.
+    car, track = [(10, 5, 20, 10)], [(0, 0, 40, 20)]
+    a = run(car, track)
+    assert a.flags.tolist() == [[Flag.SPLIT]] and a.track_action.tolist() == [TrackAction.RESIZE]
+    assert a.det_status.tolist() == [DetStatus.USED]
+    # Beyond the split bound it stays a Split (centroid only), as with the Merge bound.
+    b = run(car, track, AssociationConfig(split_resize_max_area_ratio=3.0))
+    assert b.track_action.tolist() == [TrackAction.SPLIT]
+    # The Merge bound does not apply to a Split, nor the other way round.
+    c = run(car, track, AssociationConfig(resize_max_area_ratio=1.0))
+    assert c.track_action.tolist() == [TrackAction.RESIZE]
+
+
 def test_weak_overlap_is_na_and_optionally_blocks_birth() -> None:
     det, trk = [(10, 0, 20, 20)], [(0, 0, 20, 20)]  # R_D = R_T = 0.5
     a = run(det, trk, AssociationConfig(near_gate=0.0))  # Algorithm 1 alone

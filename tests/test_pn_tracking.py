@@ -16,7 +16,8 @@ from sitl.world import Road, WorldSpec
 from tracking.evaluation import recapture_events
 from tracking.geometry import iou_matrix
 from tracking.motion import HomographyPrior
-from tracking.pipeline import Pipeline
+from tracking.learning.config import LearningConfig, ReacquireConfig
+from tracking.pipeline import Pipeline, PipelineConfig
 from tracking.prior import homography_prior
 from tracking.tracker import published
 from tracking.types import Frame
@@ -83,11 +84,13 @@ def test_two_look_alike_cars_crossing_keep_their_ids() -> None:
 def test_track_then_learn_is_step_and_a_scan_recapture_shows_next_frame() -> None:
     """The real-time path (report ``track``'s result, ``learn`` afterwards, or let the next
     ``track`` do it) gives the very tracks ``step`` gives; a target the full-frame scan finds
-    is tracked from the next frame on (out-of-view: vehicle 2 comes back at about frame 212)."""
-    sc = scenarios.build("out-of-view", seed=0, n_frames=220)
+    is tracked from the next frame on (out-of-view: the scan finds vehicle 2 at about frame 251).
+    Claims by new detections are off, so that the scan is what re-captures it."""
+    sc = scenarios.build("out-of-view", seed=0, n_frames=260)
     sim, tel = Simulator(sc), telemetry_at_frames(sc)
     r_bc = sc.flight.mount.r_body_from_cam()
-    whole, split = Pipeline(), Pipeline()
+    cfg = PipelineConfig(learning=LearningConfig(reacquire=ReacquireConfig(claim_candidates=0)))
+    whole, split = Pipeline(cfg), Pipeline(cfg)
     scan_found: list[tuple[int, int]] = []
     ids_at: list[set[int]] = []
     for k in range(sc.n_frames):

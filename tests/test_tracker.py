@@ -203,6 +203,7 @@ def test_bad_dt_is_refused() -> None:
     (TrackerConfig, "max_coast_frames", 0, ">= 1"),
     (TrackerConfig, "exit_margin_px", -1.0, ">= 0"),
     (AssociationConfig, "overlap_th", 1.0, "in (0, 1)"),
+    (AssociationConfig, "split_resize_max_area_ratio", 0.5, "a number >= 1 (inf: no limit)"),
 ])
 def test_config_errors_name_the_field(cls: type, field: str, value: float, allowed: str) -> None:
     with pytest.raises(ValueError, match=rf"{cls.__name__}\.{field} must be .*{re.escape(allowed)}, got"):

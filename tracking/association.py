@@ -13,7 +13,8 @@ detection, in this order (each step sees only what the earlier ones left free):
    duplicates a matched track.
 2. Resize (``lone_as_resize``): a Split or Merge pair whose track and detection claim nothing
    else, and whose areas differ by at most ``resize_max_area_ratio``, is one target whose blob
-   grew or shrank; the track corrects from it.
+   grew or shrank; the track corrects from it. A lone Split has its own, looser bound
+   (``split_resize_max_area_ratio``): a track left oversized by a merge shrinks back to its car.
 3. Merge: a free track inside a detection does not correct from it (with several tracks inside
    one blob, its centroid belongs to none); it coasts and, later, the P-N cascade searches. A
    detection around any track is suppressed.
@@ -134,7 +135,8 @@ def associate(det_xywh_px: np.ndarray, trk_xywh_px: np.ndarray, config: Associat
         lone = claims & ~obj & (claims.sum(axis=1) == 1)[:, None] & (claims.sum(axis=0) == 1)[None, :]
         area_t, area_d = t[:, 2] * t[:, 3], d[:, 2] * d[:, 3]
         ratio = np.maximum(area_t[:, None], area_d[None, :]) / np.maximum(np.minimum(area_t[:, None], area_d[None, :]), 1e-9)
-        lone &= ratio <= config.resize_max_area_ratio
+        limit = np.where(flags == Flag.SPLIT, config.split_resize_max_area_ratio, config.resize_max_area_ratio)
+        lone &= ratio <= limit
         assign([(int(i), int(j)) for i, j in zip(*np.nonzero(lone & free_t[:, None]))], TrackAction.RESIZE)
         free_t = action == TrackAction.COAST
 

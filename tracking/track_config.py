@@ -28,6 +28,12 @@ class AssociationConfig:
     # track's is two cars merged (convoys passing in adjacent lanes), not one that grew; the
     # track then coasts and searches as for any Merge. inf: any size change is a resize.
     resize_max_area_ratio: float = 2.5
+    # The bound for a lone Split (the only blob lies inside a larger track): looser, since a
+    # track far larger than its only blob is mostly what is left of an earlier merge, which a
+    # Split (centroid only) never shrinks back; lower keeps a track's size when only part of its
+    # car is detected. 6 against 2.5 (python -m bench.track, seed 0, full system): out-of-view
+    # IDF1 0.43 -> 0.56, pan-convoy MOTA 0.28 -> 0.37, occlusion MOTA +0.03; egtest01 IoU -0.005.
+    split_resize_max_area_ratio: float = 6.0
     # Weak overlaps (both ratios < TH, boxes touching) block births: avoids duplicating a
     # mislocalised track, but a new car passing close to a track is born later. False = paper.
     weak_blocks_birth: bool = False
@@ -40,6 +46,9 @@ class AssociationConfig:
         _require(self, "overlap_th", _finite(self.overlap_th) and 0 < self.overlap_th < 1, "in (0, 1)")
         _require(self, "resize_max_area_ratio", isinstance(self.resize_max_area_ratio, (int, float))
                  and not isinstance(self.resize_max_area_ratio, bool) and self.resize_max_area_ratio >= 1,
+                 "a number >= 1 (inf: no limit)")
+        _require(self, "split_resize_max_area_ratio", isinstance(self.split_resize_max_area_ratio, (int, float))
+                 and not isinstance(self.split_resize_max_area_ratio, bool) and self.split_resize_max_area_ratio >= 1,
                  "a number >= 1 (inf: no limit)")
         _require(self, "near_gate", _finite(self.near_gate) and self.near_gate >= 0, "a finite number >= 0")
 
