@@ -129,6 +129,25 @@ class DetectConfig:
     refine_diff_min: float = 20.0
     # Misregistration (px) forgiven at edges: the threshold rises by this times the gradient.
     refine_misreg_px: float = 1.0
+    # Leave moving cast shadows out of boxes (corners on them, and their difference pixels when
+    # refining): boxes fit the vehicle, not vehicle plus shadow, but a dark vehicle over bland
+    # ground that happens to look like darkened ground can lose corners.
+    shadow: bool = True
+    # Darkest gain a shadow applies to the ground (a leaving one brightens by the inverse):
+    # lower admits deeper shadows, and dark vehicles arriving over bright ground.
+    shadow_gain_min: float = 0.35
+    # Lightest gain called a shadow: higher admits faint shadows, and mere noise or glare.
+    shadow_gain_max: float = 0.8
+    # Window (odd, px) whose changed pixels are compared: larger judges texture more surely, but
+    # mixes a vehicle's edge into its shadow's window.
+    shadow_win_px: int = 7
+    # Correlation of the changed pixels before and after needed to call them a shadow (texture
+    # kept): lower removes more shadow, and more of vehicles over similar-looking ground.
+    shadow_ncc_min: float = 0.7
+    # How much worse (residual ratio) a gain may explain a window's change than a shift and still
+    # be a shadow: higher removes more shadow edges (themselves shifts), and more of blurred
+    # dark vehicle parts moving less than their blur (egtest01 coverage 87.5% at 1, 82% at inf).
+    shadow_gain_vs_shift: float = 4.0
     # Drop boxes this close to the border: avoids half-visible targets and edge LK errors.
     border_margin_px: float = 10.0
     # Narrowest box side kept: lower keeps smaller targets, and more two-point noise.
@@ -153,6 +172,13 @@ class DetectConfig:
         _require(self, "refine_max_points", self.refine_max_points >= 0, ">= 0")
         for n in ("flow_weight", "pad_px", "border_margin_px", "refine_margin_px", "refine_diff_min", "refine_misreg_px"):
             _require(self, n, getattr(self, n) >= 0, ">= 0")
+        _require(self, "shadow_gain_min", 0 < self.shadow_gain_min < 1, "in (0, 1)")
+        _require(self, "shadow_gain_max", self.shadow_gain_min <= self.shadow_gain_max < 1,
+                 f"in [shadow_gain_min={self.shadow_gain_min}, 1)")
+        _require(self, "shadow_win_px", _int(self.shadow_win_px) and self.shadow_win_px >= 3
+                 and self.shadow_win_px % 2 == 1, "an odd int >= 3")
+        _require(self, "shadow_gain_vs_shift", self.shadow_gain_vs_shift > 0, "> 0")
+        _require(self, "shadow_ncc_min", -1 <= self.shadow_ncc_min <= 1, "in [-1, 1]")
         _require(self, "max_size_px", self.max_size_px >= self.min_size_px,
                  f">= min_size_px={self.min_size_px}")
         _require(self, "window_frames", self.window_frames >= self.confirm_hits,

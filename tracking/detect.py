@@ -27,6 +27,7 @@ from tracking.types import Detections, MotionEstimate
 
 __all__ = [
     "refine_box",
+    "shadow_maps",
     "cluster_outliers",
     "detect_moving",
     "Candidate",
@@ -40,41 +41,101 @@ def _empty() -> Detections:
     return Detections(np.zeros((0, 4)), np.zeros(0), np.zeros(0, dtype=int))
 
 
-def refine_box(
-    xyxy_px: np.ndarray,
-    flow_px: np.ndarray,
-    grey_prev: np.ndarray,
-    grey_cur: np.ndarray,
-    h_prev_to_cur: np.ndarray,
-    config: DetectConfig,
-) -> np.ndarray:
-    """Grow a corner hull to the moving silhouette seen in the motion-compensated difference.
-
-    Corners sit inside a vehicle and are few on bland ones, so their hull is often a small part
-    of it. Around the hull (margin ``refine_margin_px`` plus half its size) the previous frame is
-    warped into this one by the background homography; pixels differing by more than the
-    threshold (``refine_diff_min`` grey levels, or more where the patch is noisy) are what moved.
-    The box takes in the difference blobs that touch the hull. The difference holds the vehicle
-    both where it is and where it was, so the trailing side is then pulled in by the blob's
-    residual flow (never inside the hull itself). Returns ``xyxy_px``.
-    """
+def _roi(xyxy_px: np.ndarray, margin_px: float, shape: tuple[int, ...]) -> tuple[int, int, int, int]:
+    """Integer window around a box, grown by ``margin_px`` and clipped to the image."""
     x0, y0, x1, y1 = (float(v) for v in xyxy_px)
-    hgt, wid = grey_cur.shape[:2]
-    m = config.refine_margin_px + 0.5 * max(x1 - x0, y1 - y0)
-    rx0, ry0 = int(max(np.floor(x0 - m), 0)), int(max(np.floor(y0 - m), 0))
-    rx1, ry1 = int(min(np.ceil(x1 + m), wid)), int(min(np.ceil(y1 + m), hgt))
-    if rx1 - rx0 < 3 or ry1 - ry0 < 3:
-        return np.array([x0, y0, x1, y1])
+    hgt, wid = shape[:2]
+    return (int(max(np.floor(x0 - margin_px), 0)), int(max(np.floor(y0 - margin_px), 0)),
+            int(min(np.ceil(x1 + margin_px), wid)), int(min(np.ceil(y1 + margin_px), hgt)))
+
+
+def _compare(
+    roi: tuple[int, int, int, int], grey_prev: np.ndarray, grey_cur: np.ndarray, h_prev_to_cur: np.ndarray,
+    config: DetectConfig,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The window of this frame, the previous one warped onto it, where they differ and where
+    that difference is motion.
+
+    Changed: by more than ``refine_diff_min`` grey levels. Moving: by more still where the patch
+    is noisy, since a difference that sub-pixel misregistration of an edge explains is not
+    motion (but a shadow's edge is where it changes, so shadows are judged on ``changed``).
+    """
+    rx0, ry0, rx1, ry1 = roi
     shift = np.array([[1.0, 0.0, -rx0], [0.0, 1.0, -ry0], [0.0, 0.0, 1.0]])
     warped = cv2.warpPerspective(grey_prev, shift @ h_prev_to_cur, (rx1 - rx0, ry1 - ry0),
                                  flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
     cur = grey_cur[ry0:ry1, rx0:rx1]
     diff = cv2.absdiff(cur, warped).astype(np.float32)
-    # A difference that sub-pixel misregistration of an edge explains is not motion.
     grad = np.abs(cv2.Sobel(cur, cv2.CV_32F, 1, 0, ksize=1)) + np.abs(cv2.Sobel(cur, cv2.CV_32F, 0, 1, ksize=1))
-    thr = config.refine_diff_min + 0.5 * config.refine_misreg_px * grad
-    mask = (diff > thr).astype(np.uint8)
-    n, _, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
+    moving = diff > config.refine_diff_min + 0.5 * config.refine_misreg_px * grad
+    return cur, warped, diff > config.refine_diff_min, moving
+
+
+def shadow_maps(
+    cur: np.ndarray, warped: np.ndarray, changed: np.ndarray, config: DetectConfig
+) -> tuple[np.ndarray, np.ndarray]:
+    """Where the change between two registered grey windows looks like a moving cast shadow.
+
+    A shadow arriving on the ground darkens it by a gain (``shadow_gain_min``..``_max``), one
+    leaving brightens it by the inverse, and either way the ground's texture stays: within a
+    ``shadow_win_px`` window the changed pixels of this frame and the warped previous one are
+    strongly correlated (>= ``shadow_ncc_min``), whereas a vehicle's body replaces the texture;
+    and a gain explains the change within ``shadow_gain_vs_shift`` times as well as a shift.
+    Returns ``(window, pixel)``: ``window`` marks pixels whose surroundings changed like a
+    shadow (what a corner is judged by), ``pixel`` the changed pixels that are themselves a
+    shadow's gain (what a box may not grow into). A window with fewer than ``shadow_win_px``
+    changed pixels, or flat on either side, is not called a shadow.
+    """
+    c = cur.astype(np.float32)
+    w = warped.astype(np.float32)
+    m = changed.astype(np.float32)
+    gain = (c + 1.0) / (w + 1.0)
+    lo, hi = config.shadow_gain_min, config.shadow_gain_max
+    in_gain = ((gain >= lo) & (gain <= hi)) | ((gain >= 1.0 / hi) & (gain <= 1.0 / lo))
+    k = (config.shadow_win_px, config.shadow_win_px)
+
+    def box(a: np.ndarray) -> np.ndarray:
+        return cv2.boxFilter(a, cv2.CV_32F, k, normalize=False, borderType=cv2.BORDER_CONSTANT)
+
+    mc, mw = m * c, m * w
+    n = box(m)
+    sc, sw = box(mc), box(mw)
+    inv_n = 1.0 / np.maximum(n, 1.0)
+    vc = box(mc * c) - sc * sc * inv_n
+    vw = box(mw * w) - sw * sw * inv_n
+    cov = box(mc * w) - sc * sw * inv_n
+    # Variance floor: 4 grey levels std per changed pixel, below which texture is not measurable.
+    floor = 16.0 * n
+    ok = (n >= config.shadow_win_px) & (vc > floor) & (vw > floor)
+    ncc = cov / np.sqrt(np.maximum(vc * vw, 1e-6))
+    share = box(m * in_gain.astype(np.float32)) * inv_n
+    # A smooth dark object shifted by less than its blur also correlates with its previous
+    # self; but its change is a shift (d = -f . grad), a shadow's a gain on the texture (d ∝ w).
+    # A shadow's edge is a shift too, so the gain fit need only be not much worse.
+    mean = 0.5 * (c + w)
+    gx = cv2.Sobel(mean, cv2.CV_32F, 1, 0, ksize=1, scale=0.5)
+    gy = cv2.Sobel(mean, cv2.CV_32F, 0, 1, ksize=1, scale=0.5)
+    md = m * (c - w)
+    dd = box(md * (c - w))
+    dw = box(md * w)
+    res_gain = dd - dw * dw / np.maximum(box(mw * w), 1e-6)
+    mgx, mgy = m * gx, m * gy
+    axx, axy, ayy = box(mgx * gx), box(mgx * gy), box(mgy * gy)
+    bx, by = box(md * gx), box(md * gy)
+    det = np.maximum(axx * ayy - axy * axy, 1e-6)
+    res_shift = dd - (ayy * bx * bx - 2 * axy * bx * by + axx * by * by) / det
+    window = ok & (ncc >= config.shadow_ncc_min) & (share >= 0.5) & (res_gain <= config.shadow_gain_vs_shift * res_shift)
+    return window, changed & in_gain & window
+
+
+def _grow(
+    xyxy_px: np.ndarray, flow_px: np.ndarray, roi: tuple[int, int, int, int], moving: np.ndarray
+) -> np.ndarray:
+    """Grow a box to the ``moving`` blobs (of the window ``roi``) that touch it, then pull its
+    trailing side in by the residual flow ``flow_px`` (never inside the box itself)."""
+    x0, y0, x1, y1 = (float(v) for v in xyxy_px)
+    rx0, ry0 = roi[0], roi[1]
+    n, _, stats, _ = cv2.connectedComponentsWithStats(moving.astype(np.uint8), connectivity=8)
     if n <= 1:
         return np.array([x0, y0, x1, y1])
     cx0, cy0 = stats[1:, 0] + rx0, stats[1:, 1] + ry0
@@ -94,6 +155,62 @@ def refine_box(
     else:
         by1 = max(by1 + fy, y1)
     return np.array([bx0, by0, bx1, by1])
+
+
+def _refine_margin(xyxy_px: np.ndarray, config: DetectConfig) -> float:
+    x0, y0, x1, y1 = (float(v) for v in xyxy_px)
+    return config.refine_margin_px + 0.5 * max(x1 - x0, y1 - y0)
+
+
+def refine_box(
+    xyxy_px: np.ndarray,
+    flow_px: np.ndarray,
+    grey_prev: np.ndarray,
+    grey_cur: np.ndarray,
+    h_prev_to_cur: np.ndarray,
+    config: DetectConfig,
+) -> np.ndarray:
+    """Grow a corner hull to the moving silhouette seen in the motion-compensated difference.
+
+    Corners sit inside a vehicle and are few on bland ones, so their hull is often a small part
+    of it. Around the hull (margin ``refine_margin_px`` plus half its size) the previous frame is
+    warped into this one by the background homography; pixels differing by more than the
+    threshold (``refine_diff_min`` grey levels, or more where the patch is noisy) are what moved.
+    With ``shadow``, changed pixels that :func:`shadow_maps` calls a moving cast shadow are left
+    out: the shadow moves with the vehicle, but is not part of it.
+    The box takes in the difference blobs that touch the hull. The difference holds the vehicle
+    both where it is and where it was, so the trailing side is then pulled in by the blob's
+    residual flow (never inside the hull itself). Returns ``xyxy_px``.
+    """
+    roi = _roi(xyxy_px, _refine_margin(xyxy_px, config), grey_cur.shape)
+    if roi[2] - roi[0] < 3 or roi[3] - roi[1] < 3:
+        return np.asarray(xyxy_px, float).copy()
+    cur, warped, changed, moving = _compare(roi, grey_prev, grey_cur, h_prev_to_cur, config)
+    if config.shadow:
+        moving = moving & ~shadow_maps(cur, warped, changed, config)[1]
+    return _grow(xyxy_px, flow_px, roi, moving)
+
+
+def _off_shadow(
+    points_px: np.ndarray, frames: tuple[np.ndarray, np.ndarray, np.ndarray], config: DetectConfig
+) -> np.ndarray:
+    """Which of a cluster's corners do not sit on a moving cast shadow (:func:`shadow_maps`).
+
+    A shadow's corners move with its vehicle, so they are outliers of the background like the
+    vehicle's, and widen its box on the shadow side. All kept when every one looks like shadow:
+    a cluster with no vehicle corner left is more likely a bland vehicle than a lone shadow.
+    """
+    grey_prev, grey_cur, h = frames
+    lo, hi = points_px.min(axis=0), points_px.max(axis=0)
+    roi = _roi(np.r_[lo, hi], config.shadow_win_px, grey_cur.shape)
+    if roi[2] - roi[0] < 3 or roi[3] - roi[1] < 3:
+        return np.ones(len(points_px), bool)
+    cur, warped, changed, _ = _compare(roi, grey_prev, grey_cur, h, config)
+    window = shadow_maps(cur, warped, changed, config)[0]
+    ix = np.clip(np.round(points_px[:, 0]).astype(int) - roi[0], 0, window.shape[1] - 1)
+    iy = np.clip(np.round(points_px[:, 1]).astype(int) - roi[1], 0, window.shape[0] - 1)
+    keep = ~window[iy, ix]
+    return keep if keep.any() else np.ones(len(points_px), bool)
 
 
 def cluster_outliers(
@@ -131,11 +248,14 @@ def cluster_outliers(
     boxes, scores, counts = [], [], []
     for lab in range(labels.max() + 1):
         member = labels == lab
-        p = pts[member]
+        p, f = pts[member], flow[member]
+        if frames is not None and config.shadow:
+            keep = _off_shadow(p, frames, config)
+            p, f = p[keep], f[keep]
         x0, y0 = np.maximum(p.min(axis=0) - config.pad_px, 0.0)
         x1, y1 = np.minimum(p.max(axis=0) + config.pad_px, (w, h))
-        if frames is not None and config.refine and member.sum() <= config.refine_max_points:
-            x0, y0, x1, y1 = refine_box(np.array([x0, y0, x1, y1]), flow[member].mean(axis=0), *frames, config)
+        if frames is not None and config.refine and len(p) <= config.refine_max_points:
+            x0, y0, x1, y1 = refine_box(np.array([x0, y0, x1, y1]), f.mean(axis=0), *frames, config)
         bw, bh = x1 - x0, y1 - y0
         if x0 < m or y0 < m or x1 > w - m or y1 > h - m:
             continue
