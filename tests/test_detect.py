@@ -4,13 +4,14 @@ from __future__ import annotations
 
 from dataclasses import replace
 
+import cv2
 import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from tracking.config import DetectConfig
-from tracking.detect import CandidateSet, carry_boxes, cluster_outliers, update_persistence
+from tracking.detect import CandidateSet, carry_boxes, cluster_outliers, refine_box, update_persistence
 from tracking.types import Detections
 
 SIZE = (640, 480)
@@ -177,3 +178,65 @@ def test_update_does_not_mutate_the_state() -> None:
     assert state.candidates == before
     with pytest.raises(AttributeError):
         state.next_id = 7  # type: ignore[misc]
+
+
+# --------------------------------------------------------------------------- cast shadows
+
+
+def _shadow_scene(cam_xy: tuple[int, int], block_y: int) -> np.ndarray:
+    """Grey frame: textured ground seen from ``cam_xy``, a textured 12x24 block at (100, block_y)
+    in ground coordinates, and its shadow (ground x 0.55) 6 px to its left, 2 px lower."""
+    rng = np.random.default_rng(7)
+    ground = cv2.GaussianBlur(rng.uniform(70, 190, (400, 400)).astype(np.float32), (0, 0), 0.8)
+    tex = cv2.GaussianBlur(rng.uniform(150, 250, (24, 12)).astype(np.float32), (0, 0), 0.8)
+    g = ground.copy()
+    g[block_y + 2:block_y + 26, 94:100] *= 0.55
+    g[block_y:block_y + 24, 100:112] = tex
+    cx, cy = cam_xy
+    return np.clip(g[cy:cy + 240, cx:cx + 320], 0, 255).astype(np.uint8)
+
+
+# The camera moves (2, 1) px between frames, the block 3 px down: ground shifts by (-2, -1).
+_H = np.array([[1.0, 0.0, -2.0], [0.0, 1.0, -1.0], [0.0, 0.0, 1.0]])
+_PREV, _CUR = _shadow_scene((20, 20), 80), _shadow_scene((22, 21), 83)
+_BLOCK = np.array([100 - 22, 83 - 21, 112 - 22, 107 - 21], float)  # block xyxy in the current frame
+_SHADOW_X0 = 94 - 22
+
+
+def _shadow_points() -> np.ndarray:
+    x0, y0, x1, y1 = _BLOCK
+    body = [(x0, y0), (x1 - 1, y0), (x0, y1 - 1), (x1 - 1, y1 - 1), (x0 + 6, y0 + 8), (x0 + 4, y0 + 16)]
+    shadow = [(_SHADOW_X0, y0 + 2), (_SHADOW_X0, y1 + 1)]
+    return np.array(body + shadow, float)
+
+
+def test_corners_on_a_moving_shadow_are_left_out_of_the_box() -> None:
+    pts = _shadow_points()
+    flow = np.tile([0.0, 3.0], (len(pts), 1))
+    cfg = replace(CFG, pad_px=0.0)
+    d = cluster_outliers(pts, flow, cfg, (320, 240), (_PREV, _CUR, _H))
+    assert len(d) == 1
+    x, y, w, h = d.xywh_px[0]
+    np.testing.assert_allclose([x, y, x + w, y + h], _BLOCK - [0, 0, 1, 1], atol=1.0)
+    # Switched off, the box reaches the shadow's far edge as before.
+    off = cluster_outliers(pts, flow, replace(cfg, shadow=False), (320, 240), (_PREV, _CUR, _H))
+    assert off.xywh_px[0][0] == pytest.approx(_SHADOW_X0)
+
+
+def test_refined_box_grows_less_into_a_moving_shadow() -> None:
+    # A sparse cluster on the block's top corners. Shadow pixels whose window also holds the
+    # block's edge are not recognised, so half the 6 px strip beside the block stays in.
+    x0, y0, x1, y1 = _BLOCK
+    hull = np.array([x0, y0, x1 - 1, y0 + 4])
+    on = refine_box(hull, np.array([0.0, 3.0]), _PREV, _CUR, _H, CFG)
+    assert _SHADOW_X0 + 3 <= on[0] <= x0
+    np.testing.assert_allclose(on[[1, 2]], _BLOCK[[1, 2]], atol=1.0)
+    off = refine_box(hull, np.array([0.0, 3.0]), _PREV, _CUR, _H, replace(CFG, shadow=False))
+    assert off[0] == pytest.approx(_SHADOW_X0)
+
+
+def test_shadow_settings_are_validated_by_name() -> None:
+    for field, bad in (("shadow_gain_min", 0.0), ("shadow_gain_max", 1.0), ("shadow_gain_max", 0.2),
+                       ("shadow_win_px", 4), ("shadow_ncc_min", 1.5), ("shadow_gain_vs_shift", 0.0)):
+        with pytest.raises(ValueError, match=f"DetectConfig.{field}"):
+            DetectConfig(**{field: bad})
