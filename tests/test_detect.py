@@ -213,7 +213,7 @@ def _shadow_points() -> np.ndarray:
 def test_corners_on_a_moving_shadow_are_left_out_of_the_box() -> None:
     pts = _shadow_points()
     flow = np.tile([0.0, 3.0], (len(pts), 1))
-    cfg = replace(CFG, pad_px=0.0)
+    cfg = replace(CFG, pad_px=0.0, shadow=True)
     d = cluster_outliers(pts, flow, cfg, (320, 240), (_PREV, _CUR, _H))
     assert len(d) == 1
     x, y, w, h = d.xywh_px[0]
@@ -228,7 +228,7 @@ def test_refined_box_grows_less_into_a_moving_shadow() -> None:
     # block's edge are not recognised, so half the 6 px strip beside the block stays in.
     x0, y0, x1, y1 = _BLOCK
     hull = np.array([x0, y0, x1 - 1, y0 + 4])
-    on = refine_box(hull, np.array([0.0, 3.0]), _PREV, _CUR, _H, CFG)
+    on = refine_box(hull, np.array([0.0, 3.0]), _PREV, _CUR, _H, replace(CFG, shadow=True))
     assert _SHADOW_X0 + 3 <= on[0] <= x0
     np.testing.assert_allclose(on[[1, 2]], _BLOCK[[1, 2]], atol=1.0)
     off = refine_box(hull, np.array([0.0, 3.0]), _PREV, _CUR, _H, replace(CFG, shadow=False))

@@ -131,8 +131,9 @@ class DetectConfig:
     refine_misreg_px: float = 1.0
     # Leave moving cast shadows out of boxes (corners on them, and their difference pixels when
     # refining): boxes fit the vehicle, not vehicle plus shadow, but a dark vehicle over bland
-    # ground that happens to look like darkened ground can lose corners.
-    shadow: bool = True
+    # ground that happens to look like darkened ground can lose corners. Off by default for now:
+    # on, test_pn_tracking's out-of-view re-capture under the old ID fails (not yet understood).
+    shadow: bool = False
     # Darkest gain a shadow applies to the ground (a leaving one brightens by the inverse):
     # lower admits deeper shadows, and dark vehicles arriving over bright ground.
     shadow_gain_min: float = 0.35
