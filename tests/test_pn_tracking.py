@@ -84,12 +84,13 @@ def test_two_look_alike_cars_crossing_keep_their_ids() -> None:
 def test_track_then_learn_is_step_and_a_scan_recapture_shows_next_frame() -> None:
     """The real-time path (report ``track``'s result, ``learn`` afterwards, or let the next
     ``track`` do it) gives the very tracks ``step`` gives; a target the full-frame scan finds
-    is tracked from the next frame on (out-of-view: the scan finds vehicle 2 at about frame 251).
-    Claims by new detections are off, so that the scan is what re-captures it."""
+    is tracked from the next frame on (out-of-view: the scan restores ID 2 at about frame 251).
+    Claims by new detections and the scan's own similarity bar are off, so that the scan is
+    what restores it (whether rightly is not this test's concern)."""
     sc = scenarios.build("out-of-view", seed=0, n_frames=260)
     sim, tel = Simulator(sc), telemetry_at_frames(sc)
     r_bc = sc.flight.mount.r_body_from_cam()
-    cfg = PipelineConfig(learning=LearningConfig(reacquire=ReacquireConfig(claim_candidates=0)))
+    cfg = PipelineConfig(learning=LearningConfig(reacquire=ReacquireConfig(claim_candidates=0, scan_min_similarity=0.0)))
     whole, split = Pipeline(cfg), Pipeline(cfg)
     scan_found: list[tuple[int, int]] = []
     ids_at: list[set[int]] = []

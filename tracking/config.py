@@ -131,8 +131,11 @@ class DetectConfig:
     refine_misreg_px: float = 1.0
     # Leave moving cast shadows out of boxes (corners on them, and their difference pixels when
     # refining): boxes fit the vehicle, not vehicle plus shadow, but a dark vehicle over bland
-    # ground that happens to look like darkened ground can lose corners. Off by default for now:
-    # on, test_pn_tracking's out-of-view re-capture under the old ID fails (not yet understood).
+    # ground that happens to look like darkened ground can lose corners; costs ~1 ms/frame.
+    # Off by default: boxes get closer to the vehicles (out-of-view median width 1.56 -> 1.21 x
+    # the truth) and MOTA rises on 3 of 4 scenarios, but the full system's identities suffer
+    # (seed 0, IDF1 on / off: out-of-view 0.46 / 0.66, pan-convoy 0.59 / 0.62, orbit 0.31 /
+    # 0.24, occlusion 0.21 / 0.21); egtest01 coverage 86.7 % against 87.5 %.
     shadow: bool = False
     # Darkest gain a shadow applies to the ground (a leaving one brightens by the inverse):
     # lower admits deeper shadows, and dark vehicles arriving over bright ground.

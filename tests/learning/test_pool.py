@@ -1,10 +1,12 @@
-"""ModelPool's per-frame work caps: bounded births and lessons, shared fairly among targets."""
+"""ModelPool: per-frame work caps (bounded births and lessons, shared fairly among targets)
+and the full-frame scan's bar for restoring a lost target."""
 
 from __future__ import annotations
 
 import numpy as np
 
-from tracking.learning.config import LearningConfig
+from tracking.geometry import iou_matrix
+from tracking.learning.config import LearningConfig, ReacquireConfig
 from tracking.learning.pool import ModelPool
 from tracking.tracker import Track, TrackAction, TrackState
 
@@ -53,3 +55,34 @@ def test_no_cap_teaches_every_object_target_every_frame() -> None:
         lessons = pool.update(paste(bg, *zip(cars, xy)), tracks, (), k * 40_000_000)
         assert sorted(lessons) == ([] if k == 0 else [1, 2, 3])
     assert sorted(pool.models) == [1, 2, 3]
+
+
+def _lost_car_pool(config: LearningConfig, rng: np.random.Generator, bg: np.ndarray, the_car: np.ndarray) -> ModelPool:
+    """A pool that learnt ``the_car`` for a few frames as track 1, then lost it."""
+    pool = ModelPool(config)
+    for k in range(6):
+        xy = (60 + 3 * k, 100)
+        t = _track(1, box(the_car, xy))
+        pool.update(paste(bg, (the_car, xy)), (t,), (), k * 40_000_000)
+    pool.update(bg, (), (t,), 6 * 40_000_000)
+    assert list(pool.lost) == [1] and not pool.models
+    return pool
+
+
+def test_a_full_frame_scan_restores_a_lost_target_only_above_the_scan_bar() -> None:
+    rng = np.random.default_rng(2)
+    bg = ground(rng)
+    the_car = car(rng)
+    back = (110, 105)  # where it comes back, within reach of where it was lost
+    frame = paste(bg, (the_car, back))
+    pool = _lost_car_pool(LearningConfig(), rng, bg, the_car)
+    found = pool.recapture(frame, ())
+    assert [tid for tid, _ in found] == [1] and 1 in pool.models and not pool.lost
+    hit = found[0][1]
+    assert float(iou_matrix(hit[None], box(the_car, back)[None])[0, 0]) >= 0.5
+    sim = pool.models[1].similarity(frame, hit)
+    assert sim >= ReacquireConfig().scan_min_similarity  # the real target clears the default bar
+    # The same scan with the bar just above that hit's similarity restores nothing.
+    strict = LearningConfig(reacquire=ReacquireConfig(scan_min_similarity=min(sim + 0.01, 0.999)))
+    pool = _lost_car_pool(strict, np.random.default_rng(2), bg, the_car)
+    assert pool.recapture(frame, ()) == [] and list(pool.lost) == [1]

@@ -297,6 +297,12 @@ class ReacquireConfig:
     # A full-frame hit on a window a live track already overlaps by this IoU is that track,
     # not the lost target.
     live_iou: float = 0.2
+    # Relative NN similarity a full-frame scan's hit needs to restore its target (0: the
+    # cascade's own threshold). A scan looks at the whole frame, so some window of the
+    # background passes the tracking bar by chance: of 13 scan hits over the four simulated
+    # scenarios (seed 0) the 2 on the right vehicle scored 0.735 and 0.842, 10 of the 11 on no
+    # vehicle at all 0.654-0.712. Higher keeps phantoms out, lower re-captures sooner.
+    scan_min_similarity: float = 0.72
     # Where a lost target may be found: within reach_base_boxes + max_speed_boxes_s x (time
     # unseen) box lengths of its last box carried into the current image. A car at 50 km/h
     # covers ~3 lengths a second; larger re-captures after a wrong carry (no motion estimate),
@@ -311,6 +317,8 @@ class ReacquireConfig:
         _require(self, "claim_min_similarity", _finite(self.claim_min_similarity) and 0 <= self.claim_min_similarity < 1,
                  "in [0, 1)")
         _require(self, "live_iou", _finite(self.live_iou) and 0 <= self.live_iou < 1, "in [0, 1)")
+        _require(self, "scan_min_similarity", _finite(self.scan_min_similarity) and 0 <= self.scan_min_similarity < 1,
+                 "in [0, 1)")
         for n in ("reach_base_boxes", "max_speed_boxes_s"):
             _require(self, n, isinstance(getattr(self, n), numbers.Real) and getattr(self, n) >= 0, "a number >= 0 (inf: anywhere)")
 

@@ -230,6 +230,11 @@ class ModelPool:
             best = min(ok, key=lambda i: (lt.distance_boxes(cand[i]), i))
             near = iou_with(cand, cand[best]) >= lt.model.config.nn.merge_iou  # as detect averages
             box = cand[near].mean(axis=0)
+            # The whole frame offers chance look-alikes: the box restored must look like the
+            # target beyond the tracking bar. Only the nearest group is judged; trying the next
+            # ones as well gave more chances to a chance match (more phantoms, measured).
+            if rc.scan_min_similarity and lt.model.similarity(grey, box) < rc.scan_min_similarity:
+                continue
             self._revive(tid, box)
             found.append((tid, box))
             live = np.vstack([live, box])
