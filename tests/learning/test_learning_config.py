@@ -3,7 +3,7 @@ import dataclasses
 import pytest
 
 from tracking.learning.config import (ExpertConfig, FernConfig, FlowConfig, LearningConfig, NNConfig,
-                                      PatchConfig, ScannerConfig)
+                                      PatchConfig, ReacquireConfig, ScannerConfig)
 
 
 def test_defaults_are_valid_and_frozen():
@@ -25,6 +25,7 @@ def test_defaults_are_valid_and_frozen():
     (LearningConfig, "min_var_frac", 1.5, "[0, 1]"),
     (LearningConfig, "max_lessons_per_frame", -1, "0 = no limit"),
     (LearningConfig, "max_births_per_frame", 1.5, "an int >= 0"),
+    (ReacquireConfig, "scan_min_similarity", 1.0, "[0, 1)"),
 ])
 def test_errors_name_field_value_and_range(cls, field, value, allowed):
     with pytest.raises(ValueError) as e:
