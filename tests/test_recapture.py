@@ -111,3 +111,30 @@ def test_a_track_living_on_searches_between_rare_detections_is_dropped_not_lost(
     for k in range(60):
         trk2.update(_dets(box) if k % 2 == 0 else _dets(), np.eye(3), 0.04, (640, 480), search=lambda t: np.array(box, float))
     assert [t.id for t in trk2.tracks] == [1]
+
+
+def test_a_scan_restoration_no_detection_confirms_goes_back_to_the_lost_after_its_probation() -> None:
+    cfg = TrackerConfig(restore_probation_s=0.4, max_undetected_s=3.0)
+    box = np.array([200, 200, 20, 10.0])
+    search = lambda t: box  # noqa: E731  (the cascade keeps "finding" it: a chance match)
+    trk = Tracker(cfg, ids=itertools.count(1))
+    trk.restore(5, box)
+    alive = 0
+    while trk.tracks:
+        trk.update(_dets(), np.eye(3), 0.04, (640, 480), search=search)
+        alive += 1
+    assert alive == 11  # 0.44 s of searches alone > 0.4 s
+    assert [t.id for t in trk.removed] == [5] and trk.dropped == ()  # lost, not dropped
+    # One detection ends the probation: the restoration was right, the searches carry it on.
+    trk = Tracker(cfg, ids=itertools.count(1))
+    trk.restore(5, box)
+    trk.update(_dets(tuple(box)), np.eye(3), 0.04, (640, 480), search=search)
+    for _ in range(20):
+        trk.update(_dets(), np.eye(3), 0.04, (640, 480), search=search)
+    assert [t.id for t in trk.tracks] == [5]
+    # A claim (a detection matched to a lost target) is no probation: it starts detected.
+    trk = Tracker(cfg, ids=itertools.count(1))
+    trk.update(_dets(tuple(box)), np.eye(3), 0.04, (640, 480), claim=lambda d: 7)
+    for _ in range(20):
+        trk.update(_dets(), np.eye(3), 0.04, (640, 480), search=search)
+    assert [t.id for t in trk.tracks] == [7]

@@ -202,6 +202,7 @@ def test_bad_dt_is_refused() -> None:
     (TrackerConfig, "max_coast_s", 0.0, "> 0"),
     (TrackerConfig, "max_coast_frames", 0, ">= 1"),
     (TrackerConfig, "exit_margin_px", -1.0, ">= 0"),
+    (TrackerConfig, "restore_probation_s", -0.1, ">= 0 (0 disables)"),
     (AssociationConfig, "overlap_th", 1.0, "in (0, 1)"),
     (AssociationConfig, "split_resize_max_area_ratio", 0.5, "a number >= 1 (inf: no limit)"),
 ])

@@ -109,6 +109,11 @@ class TrackerConfig:
     # between its rare detections (orbit). 0 disables.
     min_detected_share: float = 0.15
     share_window_frames: int = 50
+    # A lost target the full-frame scan restored is on probation until a motion detection
+    # measures it: if none does within this time, the restoration was a chance match and the
+    # track is removed back to the lost targets (where it had been, model kept), not dropped.
+    # Longer lets a restored car that stands still live on searches; 0 disables the probation.
+    restore_probation_s: float = 1.0
     # Longest coast in frames (whichever limit comes first): bounds work at high frame rates.
     max_coast_frames: int = 30
     # A coasting track whose centroid is this far outside the image is removed: larger keeps
@@ -130,6 +135,8 @@ class TrackerConfig:
                  "a finite number > 0")
         _require(self, "min_detected_share", _finite(self.min_detected_share) and 0 <= self.min_detected_share <= 1,
                  "in [0, 1]")
+        _require(self, "restore_probation_s", _finite(self.restore_probation_s) and self.restore_probation_s >= 0,
+                 "a finite number >= 0 (0 disables)")
         _require(self, "share_window_frames", isinstance(self.share_window_frames, int) and self.share_window_frames >= 1,
                  "an int >= 1")
         _require(self, "max_coast_frames", isinstance(self.max_coast_frames, int)

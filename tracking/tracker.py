@@ -107,6 +107,7 @@ class _Entry:
     measured: tuple[float, float, float, float] | None = None
     undetected_s: float = 0.0
     detected: tuple[bool, ...] = ()
+    probation: bool = False  # restored by a scan, no detection since
 
     def view(self, window: int) -> Track:
         return Track(self.id, self.state, tuple(float(v) for v in self.filt.xywh_px),
@@ -217,6 +218,7 @@ class Tracker:
             e.recent = (e.recent + (measured,))[-win:]
             outside = _outside(e.filt.xywh_px, image_size, cfg.exit_margin_px)
             e.undetected_s = 0.0 if measured and not e.searched else e.undetected_s + float(dt_s)
+            e.probation = e.probation and not (measured and not e.searched)
             e.detected = (e.detected + (measured and not e.searched,))[-cfg.share_window_frames:]
             share = sum(e.detected) / len(e.detected) if len(e.detected) >= cfg.share_window_frames else 1.0
             e.state = next_state(e.state, measured, e.hits, e.age, e.misses, e.coast_s, outside, cfg, e.undetected_s,
@@ -227,9 +229,12 @@ class Tracker:
                 old = claim(box)
                 if old is not None:
                     e.id, e.state, e.hits = int(old), TrackState.CONFIRMED, max(e.hits, cfg.confirm_hits)
+            if e.probation and cfg.restore_probation_s and e.undetected_s > cfg.restore_probation_s + 1e-9:
+                e.state = TrackState.REMOVED
             if e.state is TrackState.REMOVED:
-                # Rarely detected: most likely never a vehicle (parallax), so not worth re-capturing.
-                (dropped if share < cfg.min_detected_share else removed).append(e)
+                # Rarely detected: most likely never a vehicle (parallax), so not worth re-capturing;
+                # but a restoration no detection confirmed goes back among the lost.
+                (dropped if share < cfg.min_detected_share and not e.probation else removed).append(e)
             else:
                 live.append(e)
         live, dup = _drop_duplicates(live, cfg.duplicate_containment)
@@ -256,13 +261,14 @@ class Tracker:
             raise ValueError(f"Tracker: ID {track_id} is live; a lost target cannot be restored over it")
         cfg = self.config
         e = _Entry(track_id, BoxFilter(np.asarray(xywh_px, float), cfg.kalman), TrackState.CONFIRMED,
-                   hits=cfg.confirm_hits, searched=searched)
+                   hits=cfg.confirm_hits, searched=searched, probation=searched)
         e.measured = tuple(float(v) for v in np.asarray(xywh_px, float).reshape(4))
         return e
 
     def restore(self, track_id: int, xywh_px: np.ndarray) -> Track:
         """Re-insert a lost target found by a full-frame scan, under its old ID and confirmed
-        (it was confirmed before it was lost); velocity starts at zero."""
+        (it was confirmed before it was lost); velocity starts at zero. It is on probation
+        (``TrackerConfig.restore_probation_s``) until a detection measures it."""
         e = self._restored(int(track_id), xywh_px, searched=True)
         self._entries = sorted(self._entries + [e], key=lambda x: x.id)
         return e.view(self.config.window_frames)

@@ -86,3 +86,30 @@ def test_a_full_frame_scan_restores_a_lost_target_only_above_the_scan_bar() -> N
     strict = LearningConfig(reacquire=ReacquireConfig(scan_min_similarity=min(sim + 0.01, 0.999)))
     pool = _lost_car_pool(strict, np.random.default_rng(2), bg, the_car)
     assert pool.recapture(frame, ()) == [] and list(pool.lost) == [1]
+
+
+def test_an_unconfirmed_scan_restoration_returns_the_target_to_where_it_was_lost() -> None:
+    rng = np.random.default_rng(2)
+    bg = ground(rng)
+    the_car = car(rng)
+    back = (110, 105)
+    frame = paste(bg, (the_car, back))
+    for confirmed in (False, True):
+        pool = _lost_car_pool(LearningConfig(), np.random.default_rng(2), bg, the_car)
+        before = pool.lost[1]
+        lost_at, lost_t_ns = before.xywh_px.copy(), before.lost_t_ns
+        [(tid, hit)] = pool.recapture(frame, ())
+        elsewhere = np.array([300.0, 200.0, 30.0, 18.0])  # where the restored track went on to
+        b = tuple(float(v) for v in hit)
+        seen = Track(1, TrackState.CONFIRMED, b, (0.0, 0.0), 1.0, 1, 2, 0, 0.0, TrackAction.CORRECT,
+                     not confirmed, b)  # searched (no detection) unless confirmed
+        pool.begin_frame(np.eye(3), 0.04)
+        pool.update(frame, (seen,), (), 8 * 40_000_000)
+        pool.begin_frame(np.eye(3), 0.04)
+        pool.update(bg, (), (_track(1, elsewhere),), 9 * 40_000_000)
+        lt = pool.lost[1]
+        if confirmed:  # a detection confirmed it: lost anew, from where it was last tracked
+            assert lt is not before and lt.lost_t_ns == 9 * 40_000_000 and np.allclose(lt.xywh_px, elsewhere)
+        else:  # a chance match: lost as before, its model and its first loss kept
+            assert lt is before and lt.lost_t_ns == lost_t_ns and np.allclose(lt.xywh_px, lost_at)
+        assert not pool.models

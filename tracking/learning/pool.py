@@ -102,22 +102,26 @@ class ModelPool:
         self._frame = 0  # update() calls, the clock of ``_learnt_at``
         self._learnt_at: dict[int, int] = {}  # track ID -> frame of its last lesson (or birth)
         self.revived: list[int] = []  # IDs restored this frame (claims and scans), see begin_frame
+        # Scan restorations no detection has confirmed yet: their lost state, still carried, to go
+        # back to if the tracker ends the probation (``TrackerConfig.restore_probation_s``).
+        self._probation: dict[int, LostTarget] = {}
 
     def begin_frame(self, h_prev_to_cur: np.ndarray | None, dt_s: float) -> None:
         """Call before the frame's tracker update: carries the lost targets' last boxes into
         this frame; ``revived`` then collects this frame's restorations."""
         self.revived = []
-        for lt in self.lost.values():
+        for lt in (*self.lost.values(), *self._probation.values()):
             lt.carry(h_prev_to_cur, dt_s)
 
     def _rng(self, track_id: int) -> np.random.Generator:
         return np.random.default_rng([self.config.seed, int(track_id)])
 
-    def _revive(self, track_id: int, box_xywh_px: np.ndarray) -> None:
-        model = self.lost.pop(track_id).model
-        model.last_xywh_px = np.asarray(box_xywh_px, float).reshape(4)
-        self.models[track_id] = model
+    def _revive(self, track_id: int, box_xywh_px: np.ndarray) -> LostTarget:
+        lt = self.lost.pop(track_id)
+        lt.model.last_xywh_px = np.asarray(box_xywh_px, float).reshape(4)
+        self.models[track_id] = lt.model
         self.revived.append(track_id)
+        return lt
 
     # ------------------------------------------------------------------ tracker seams
 
@@ -154,6 +158,13 @@ class ModelPool:
         """Births, one P-N lesson per "Object" track, and loss; returns the lessons by track ID.
 
         ``removed`` tracks' models become lost; ``dropped`` ones' are discarded."""
+        for t in tracks:
+            if t.id in self._probation and t.measured_xywh_px is not None and not t.searched:
+                del self._probation[t.id]  # a detection confirmed the scan's restoration
+        for t in (*dropped, *removed):
+            if t.id in self._probation:  # an unconfirmed restoration: lost as it was before
+                self.models.pop(t.id, None)
+                self.lost[t.id] = self._probation.pop(t.id)
         for t in dropped:
             self.models.pop(t.id, None)
         for t in removed:
@@ -235,7 +246,7 @@ class ModelPool:
             # ones as well gave more chances to a chance match (more phantoms, measured).
             if rc.scan_min_similarity and lt.model.similarity(grey, box) < rc.scan_min_similarity:
                 continue
-            self._revive(tid, box)
+            self._probation[tid] = self._revive(tid, box)
             found.append((tid, box))
             live = np.vstack([live, box])
         return found
