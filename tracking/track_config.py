@@ -31,7 +31,7 @@ class AssociationConfig:
     # The bound for a lone Split (the only blob lies inside a larger track): looser, since a
     # track far larger than its only blob is mostly what is left of an earlier merge, which a
     # Split (centroid only) never shrinks back; lower keeps a track's size when only part of its
-    # car is detected. 6 against 2.5 (python -m bench.track, seed 0, full system): out-of-view
+    # car is detected. 6 against 2.5 (bench.track's seed-0 clips, full system): out-of-view
     # IDF1 0.43 -> 0.56, pan-convoy MOTA 0.28 -> 0.37, occlusion MOTA +0.03; egtest01 IoU -0.005.
     split_resize_max_area_ratio: float = 6.0
     # Weak overlaps (both ratios < TH, boxes touching) block births: avoids duplicating a
