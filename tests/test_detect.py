@@ -240,3 +240,93 @@ def test_shadow_settings_are_validated_by_name() -> None:
                        ("shadow_win_px", 4), ("shadow_ncc_min", 1.5), ("shadow_gain_vs_shift", 0.0)):
         with pytest.raises(ValueError, match=f"DetectConfig.{field}"):
             DetectConfig(**{field: bad})
+
+
+# --------------------------------------------------------------------------- bland vehicles' fragments
+
+
+def _road(vehicles: list[tuple[tuple[int, int, int, int], float]]) -> np.ndarray:
+    """Grey road (~120, mild texture) with flat rectangles ``((x0, y0, x1, y1), grey)`` on it."""
+    rng = np.random.default_rng(11)
+    g = cv2.GaussianBlur(rng.uniform(105, 135, (240, 320)).astype(np.float32), (0, 0), 0.8)
+    for (x0, y0, x1, y1), v in vehicles:
+        g[y0:y1, x0:x1] = v
+    return np.clip(g, 0, 255).astype(np.uint8)
+
+
+def _ends(x0: float, y0: float, x1: float, y1: float, n: int = 4) -> np.ndarray:
+    """Corners at a vehicle's two ends only (within 6 px of each), as a uniform roof gives
+    them: ``n`` per end."""
+    ys = np.linspace(y0, y1, n)
+    dx = np.resize([0.0, 6.0], n)
+    return np.vstack([np.column_stack([x0 + dx, ys]), np.column_stack([x1 - dx, ys])])
+
+
+# The vehicles drive along x at 3 px/frame; the camera is still, so the background homography is
+# the identity and every corner on a vehicle has residual flow (3, 0).
+_EYE = np.eye(3)
+_FLOW = (3.0, 0.0)
+_NO_REFINE = replace(CFG, refine=False, pad_px=0.0)
+
+
+def test_a_black_cars_two_ends_are_one_detection() -> None:
+    car = (100, 100, 150, 118)  # 50 px long: its ends are farther apart than DBSCAN's eps
+    cur = _road([(car, 25.0)])
+    pts = _ends(*car)
+    flow = np.tile(_FLOW, (len(pts), 1))
+    joined = cluster_outliers(pts, flow, _NO_REFINE, (320, 240), (cur, cur, _EYE))
+    np.testing.assert_allclose(joined.xywh_px, [(100, 100, 50, 18)])
+    assert len(cluster_outliers(pts, flow, replace(_NO_REFINE, merge_fragments=False), (320, 240),
+                               (cur, cur, _EYE))) == 2
+    # A white truck's box between its cab and its rear is as good as a black roof.
+    white = _road([(car, 230.0)])
+    assert len(cluster_outliers(pts, flow, _NO_REFINE, (320, 240), (white, white, _EYE))) == 1
+
+
+def test_two_cars_of_a_convoy_stay_apart() -> None:
+    # Road between them: the same motion, along it, within reach, but not one vehicle.
+    a, b = (100, 100, 120, 118), (150, 100, 170, 118)
+    cur = _road([(a, 200.0), (b, 200.0)])
+    pts = np.vstack([_ends(*a), _ends(*b)])
+    flow = np.tile(_FLOW, (len(pts), 1))
+    d = cluster_outliers(pts, flow, replace(_NO_REFINE, eps_px=10.0), (320, 240), (cur, cur, _EYE))
+    np.testing.assert_allclose(d.xywh_px[np.argsort(d.xywh_px[:, 0])], [(100, 100, 20, 18), (150, 100, 20, 18)])
+
+
+def test_fragments_across_the_motion_or_moving_differently_stay_apart() -> None:
+    # Side by side with a dark gap between them (a shadow, a black car's roof seen across):
+    # vehicles drive along their length, so neighbours across the motion are two vehicles.
+    top, bottom = (100, 80, 130, 92), (100, 118, 130, 130)
+    cur = _road([((100, 80, 130, 130), 25.0)])
+    pts = np.vstack([_ends(*top), _ends(*bottom)])
+    flow = np.tile(_FLOW, (len(pts), 1))
+    cfg = replace(_NO_REFINE, eps_px=10.0)  # each end's corners are one cluster: four in all
+    d = cluster_outliers(pts, flow, cfg, (320, 240), (cur, cur, _EYE))
+    np.testing.assert_allclose(d.xywh_px[np.argsort(d.xywh_px[:, 1])], [(100, 80, 30, 12), (100, 118, 30, 12)])
+    # Along the motion but one end 1.5 px/frame faster: not one rigid vehicle.
+    car = (100, 100, 150, 118)
+    pts = _ends(*car)
+    flow = np.tile(_FLOW, (len(pts), 1))
+    flow[4:] = (5.0, 0.0)
+    cur = _road([(car, 25.0)])
+    assert len(cluster_outliers(pts, flow, _NO_REFINE, (320, 240), (cur, cur, _EYE))) == 2
+
+
+def test_a_few_stray_corners_at_a_trucks_far_end_join_its_cab() -> None:
+    truck = (100, 100, 160, 120)
+    cur = _road([(truck, 230.0)])
+    cab = np.array([[155.0, 100.0], [160.0, 106.0], [156.0, 114.0], [160.0, 120.0]])
+    rear = np.array([[100.0, 104.0], [101.0, 116.0]])  # two corners: too few for a cluster
+    far = np.array([[20.0, 200.0]])  # a stray corner elsewhere moving alike joins nothing
+    pts = np.vstack([cab, rear, far])
+    flow = np.tile(_FLOW, (len(pts), 1))
+    d = cluster_outliers(pts, flow, _NO_REFINE, (320, 240), (cur, cur, _EYE))
+    np.testing.assert_allclose(d.xywh_px, [(100, 100, 60, 20)])
+    np.testing.assert_array_equal(d.n_points, [6])
+
+
+def test_fragment_settings_are_validated_by_name() -> None:
+    for field, bad in (("merge_fragments", 1), ("merge_max_gap_px", -1.0), ("merge_flow_tol_px", float("nan")),
+                       ("merge_flow_rel", -0.1), ("merge_min_contrast", float("inf"))):
+        with pytest.raises(ValueError, match=f"DetectConfig.{field}"):
+            DetectConfig(**{field: bad})

@@ -152,6 +152,25 @@ class DetectConfig:
     # be a shadow: higher removes more shadow edges (themselves shifts), and more of blurred
     # dark vehicle parts moving less than their blur (egtest01 coverage 87.5% at 1, 82% at inf).
     shadow_gain_vs_shift: float = 4.0
+    # Join the fragments of one bland vehicle: a uniform roof (a black car, a truck's box) has
+    # corners only at its ends, so DBSCAN sees two clusters, or a cluster and a few stray
+    # corners. A cluster and a fragment (another cluster or unclustered corners) are joined
+    # when they move alike, lie along that motion (a vehicle drives along its length), are
+    # close, and the gap between them is unlike the ground beyond either end (a convoy's cars
+    # have road between them; a black car's ends have its roof). Off: fragments stay apart.
+    merge_fragments: bool = True
+    # Widest gap (px) between the fragments joined: larger joins longer trucks, and more
+    # separate vehicles whose gap happens to differ from the ground.
+    merge_max_gap_px: float = 60.0
+    # Residual flows (px/frame) this close, plus merge_flow_rel x the speed, are one rigid
+    # motion: larger tolerates LK noise on bland ends, and joins vehicles at similar speeds.
+    merge_flow_tol_px: float = 0.6
+    # The share of the speed added to that tolerance: fast vehicles' flows are noisier.
+    merge_flow_rel: float = 0.2
+    # Grey levels by which (nearly) every gap pixel must differ, the same way, from the median of
+    # the ground beyond each end: lower joins vehicles close to the road's shade (the red van of
+    # out-of-view is 18 darker), higher keeps convoys apart more surely.
+    merge_min_contrast: float = 15.0
     # Drop boxes this close to the border: avoids half-visible targets and edge LK errors.
     border_margin_px: float = 10.0
     # Narrowest box side kept: lower keeps smaller targets, and more two-point noise.
@@ -176,6 +195,9 @@ class DetectConfig:
         _require(self, "refine_max_points", self.refine_max_points >= 0, ">= 0")
         for n in ("flow_weight", "pad_px", "border_margin_px", "refine_margin_px", "refine_diff_min", "refine_misreg_px"):
             _require(self, n, getattr(self, n) >= 0, ">= 0")
+        _require(self, "merge_fragments", isinstance(self.merge_fragments, bool), "a bool")
+        for n in ("merge_max_gap_px", "merge_flow_tol_px", "merge_flow_rel", "merge_min_contrast"):
+            _require(self, n, isinstance(getattr(self, n), numbers.Real) and math.isfinite(getattr(self, n)) and getattr(self, n) >= 0, "a finite number >= 0")
         _require(self, "shadow_gain_min", 0 < self.shadow_gain_min < 1, "in (0, 1)")
         _require(self, "shadow_gain_max", self.shadow_gain_min <= self.shadow_gain_max < 1,
                  f"in [shadow_gain_min={self.shadow_gain_min}, 1)")

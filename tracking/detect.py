@@ -8,12 +8,16 @@ flukes of false matches and motion-estimation errors.
 On top of the paper, each measured with ``python -m bench.detect``: DBSCAN clusters position
 plus weighted residual flow, so vehicles passing each other separate; sparse corner hulls are
 grown to the motion-compensated frame difference (:func:`refine_box`), since a vehicle's few
-corners cover only part of its silhouette; and a confirmed candidate missed for a frame or two
-is still reported at its carried box (``coast``), bridging single-frame dropouts.
+corners cover only part of its silhouette; the two ends of a bland vehicle (a black car, a
+truck's box: corners only at the ends) are joined when they move alike, along that motion, with
+the vehicle's shade between them rather than the road's (:func:`_merge_fragments`); and a
+confirmed candidate missed for a frame or two is still reported at its carried box (``coast``),
+bridging single-frame dropouts.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, replace
 
 import cv2
@@ -213,6 +217,118 @@ def _off_shadow(
     return keep if keep.any() else np.ones(len(points_px), bool)
 
 
+def _exit_distance(half_w: float, half_h: float, ux: float, uy: float) -> float:
+    """How far a ray from a box's centre along the unit vector (ux, uy) runs inside the box."""
+    return min(half_w / abs(ux) if abs(ux) > 1e-9 else math.inf, half_h / abs(uy) if abs(uy) > 1e-9 else math.inf)
+
+
+def _gap_is_object(grey: np.ndarray, a_xyxy: np.ndarray, b_xyxy: np.ndarray, config: DetectConfig) -> bool:
+    """Is the gap between two boxes, on the line joining their centres, unlike the ground on
+    that line beyond either box? Every gap pixel (9 in 10) must differ from the median of each
+    stretch beyond (from 3 px outside the box, as long as a third of the gap, 4-16 px) by
+    ``merge_min_contrast`` grey levels, the same way for both. The stretches beyond are what
+    the vehicle drives on; a convoy's gap is more of it. Boxes with no gap between: yes."""
+    ax0, ay0, ax1, ay1 = (float(v) for v in a_xyxy)
+    bx0, by0, bx1, by1 = (float(v) for v in b_xyxy)
+    cax, cay, cbx, cby = (ax0 + ax1) / 2, (ay0 + ay1) / 2, (bx0 + bx1) / 2, (by0 + by1) / 2
+    length = math.hypot(cbx - cax, cby - cay)
+    if length < 1.0:
+        return True
+    ux, uy = (cbx - cax) / length, (cby - cay) / length
+    ta = _exit_distance((ax1 - ax0) / 2, (ay1 - ay0) / 2, ux, uy)
+    tb = _exit_distance((bx1 - bx0) / 2, (by1 - by0) / 2, ux, uy)
+    gap_len = length - ta - tb
+    if gap_len < 2.0:
+        return True
+    m = min(max(int(math.ceil(gap_len)), 3), 24)
+    k = min(max(int(gap_len / 3.0), 4), 16)
+    steps = np.concatenate([ta + 0.5 + (gap_len - 1.0) * np.arange(m) / (m - 1),  # the gap, from a's centre
+                            length + tb + 3.0 + np.arange(k),  # beyond b
+                            -(ta + 3.0 + np.arange(k))])  # beyond a
+    off = np.array([-1.5, 0.0, 1.5])
+    x = cax + steps[:, None] * ux - off * uy  # (steps, 3): three lines 1.5 px apart
+    y = cay + steps[:, None] * uy + off * ux
+    h, w = grey.shape
+    ok = (x >= 0) & (x <= w - 1) & (y >= 0) & (y <= h - 1)
+    v = grey[np.rint(np.where(ok, y, 0)).astype(np.intp), np.rint(np.where(ok, x, 0)).astype(np.intp)].astype(float)
+    gap = v[:m][ok[:m]]
+    if len(gap) < 3:
+        return False
+    gap_median = float(np.sort(gap)[len(gap) // 2])
+    sign = 0.0
+    seen = False
+    for lo, hi in ((m, m + k), (m + k, m + 2 * k)):
+        ref = v[lo:hi][ok[lo:hi]]
+        if len(ref) < 3:
+            continue
+        ground = float(np.sort(ref)[len(ref) // 2])
+        side = 1.0 if gap_median >= ground else -1.0
+        if (sign and side != sign) or np.count_nonzero(side * (gap - ground) >= config.merge_min_contrast) < 0.9 * len(gap):
+            return False
+        sign, seen = side, True
+    return seen
+
+
+def _merge_fragments(labels: np.ndarray, pts: np.ndarray, flow: np.ndarray, grey: np.ndarray,
+                     config: DetectConfig) -> np.ndarray:
+    """Labels with the fragments of bland vehicles joined (``DetectConfig.merge_fragments``):
+    clusters into clusters, and unclustered corners (label -1) into the clusters they belong to."""
+    n = int(labels.max()) + 1
+    if n == 0:
+        return labels
+    noise = np.flatnonzero(labels < 0)
+    order = np.argsort(labels, kind="stable")
+    counts = np.bincount(labels[labels >= 0], minlength=n)
+    starts = np.r_[0, np.cumsum(counts)[:-1]] + len(noise)  # sorted labels: the noise (-1) first
+    sp, sf = pts[order], flow[order]
+    lo = np.r_[np.minimum.reduceat(sp[len(noise):], starts - len(noise), axis=0), pts[noise]]
+    hi = np.r_[np.maximum.reduceat(sp[len(noise):], starts - len(noise), axis=0), pts[noise]]
+    fl = np.r_[np.add.reduceat(sf[len(noise):], starts - len(noise), axis=0) / counts[:, None], flow[noise]]
+    boxes = np.hstack([lo - config.pad_px, hi + config.pad_px])  # clusters 0..n-1, then each noise corner
+    centres = (boxes[:, :2] + boxes[:, 2:]) / 2
+    speed = np.linalg.norm(fl, axis=1)
+    # Every (cluster, fragment) pair's cheap tests at once; the gap is looked at only for the few left.
+    c = slice(0, n)
+    alike = np.linalg.norm(fl[c, None] - fl[None], axis=2) <= (
+        config.merge_flow_tol_px + config.merge_flow_rel * np.maximum(speed[c, None], speed[None]))
+    d = centres[None] - centres[c, None]
+    along = np.abs(np.einsum("ijk,ik->ij", d, fl[c])) >= 0.7 * np.linalg.norm(d, axis=2) * speed[c, None]
+    sep = np.maximum(0.0, np.maximum(boxes[None, :, :2] - boxes[c, None, 2:], boxes[c, None, :2] - boxes[None, :, 2:]))
+    near = np.linalg.norm(sep, axis=2) <= config.merge_max_gap_px
+    later = np.arange(len(boxes))[None] > np.arange(n)[:, None]  # each cluster pair once
+    cand = alike & along & near & later & (speed[c, None] >= 0.5)  # below 0.5 px/frame: no direction to lie along
+    if not cand.any():
+        return labels
+    parent = list(range(len(boxes)))
+
+    def root(i: int) -> int:
+        while parent[i] != i:
+            parent[i] = parent[parent[i]]
+            i = parent[i]
+        return i
+
+    for i, j in zip(*np.nonzero(cand)):
+        ri, rj = root(int(i)), root(int(j))
+        if ri == rj or (j >= n and rj != j):  # a corner joins one cluster only
+            continue
+        joint = np.concatenate([np.minimum(boxes[ri, :2], boxes[rj, :2]), np.maximum(boxes[ri, 2:], boxes[rj, 2:])])
+        if max(joint[2] - joint[0], joint[3] - joint[1]) > config.max_size_px:
+            continue
+        if _gap_is_object(grey, boxes[ri], boxes[rj], config):
+            keep, gone = min(ri, rj), max(ri, rj)
+            parent[gone] = keep
+            boxes[keep] = joint
+    roots = [root(k) for k in range(n)]
+    new_label = {r: i for i, r in enumerate(dict.fromkeys(roots))}
+    out = labels.copy()
+    out[labels >= 0] = np.array([new_label[r] for r in roots])[labels[labels >= 0]]
+    for m, i in enumerate(noise):
+        r = root(n + m)
+        if r < n:
+            out[i] = new_label[r]
+    return out
+
+
 def cluster_outliers(
     points_px: np.ndarray,
     flow_px: np.ndarray,
@@ -223,7 +339,9 @@ def cluster_outliers(
     """DBSCAN on outlier corners → filtered boxes.
 
     Features are the positions plus ``flow_weight`` × the residual flow (px/frame), so with a
-    weight two adjacent cars moving apart separate. Box = members' bounding box padded by
+    weight two adjacent cars moving apart separate. Given ``frames`` and ``merge_fragments``,
+    a bland vehicle's fragments are then joined (:func:`_merge_fragments`; unclustered corners
+    too). Box = members' bounding box padded by
     ``pad_px``, clipped to the (w, h) image, then (given ``frames`` = (grey_prev, grey_cur,
     H prev→cur), ``refine`` and at most ``refine_max_points`` members) grown by :func:`refine_box`; kept when it is at least
     ``border_margin_px`` inside the border and its sides are within [min_size_px, max_size_px].
@@ -242,6 +360,8 @@ def cluster_outliers(
     # points sklearn's checks would dominate.
     with sklearn.config_context(assume_finite=True, skip_parameter_validation=True):
         labels = DBSCAN(eps=config.eps_px, min_samples=config.min_points, algorithm="kd_tree").fit_predict(feats)
+    if frames is not None and config.merge_fragments:
+        labels = _merge_fragments(labels, pts, flow, frames[1], config)
     w, h = image_size
     m = config.border_margin_px
     speed = np.linalg.norm(flow, axis=1)
