@@ -1,5 +1,6 @@
-"""ModelPool: per-frame work caps (bounded births and lessons, shared fairly among targets)
-and the full-frame scan's bar for restoring a lost target."""
+"""ModelPool: per-frame work caps (bounded births and lessons, shared fairly among targets),
+the full-frame scan's bar for restoring a lost target, and which lost target a detection's
+claim goes to."""
 
 from __future__ import annotations
 
@@ -10,7 +11,7 @@ from tracking.learning.config import LearningConfig, ReacquireConfig
 from tracking.learning.pool import ModelPool
 from tracking.tracker import Track, TrackAction, TrackState
 
-from .scenes import box, car, ground, paste
+from .scenes import box, car, ground, lookalike, paste
 
 
 def _track(tid: int, xywh_px: np.ndarray) -> Track:
@@ -113,3 +114,50 @@ def test_an_unconfirmed_scan_restoration_returns_the_target_to_where_it_was_lost
         else:  # a chance match: lost as before, its model and its first loss kept
             assert lt is before and lt.lost_t_ns == lost_t_ns and np.allclose(lt.xywh_px, lost_at)
         assert not pool.models
+
+
+def _two_lost_cars(config: LearningConfig, bg: np.ndarray, a: np.ndarray, b: np.ndarray) -> ModelPool:
+    """A pool that learnt ``a`` (track 1, top) and ``b`` (track 2, below it) for a few frames,
+    then lost both; a second later, both could be anywhere near."""
+    pool = ModelPool(config)
+    for k in range(6):
+        xy_a, xy_b = (60 + 3 * k, 40), (60 + 3 * k, 140)
+        tracks = (_track(1, box(a, xy_a)), _track(2, box(b, xy_b)))
+        pool.update(paste(bg, (a, xy_a), (b, xy_b)), tracks, (), k * 40_000_000)
+    pool.update(bg, (), tracks, 6 * 40_000_000)
+    pool.begin_frame(np.eye(3), 1.0)
+    assert sorted(pool.lost) == [1, 2]
+    return pool
+
+
+def test_a_claim_goes_to_the_clearly_more_similar_lost_target_over_a_nearer_one() -> None:
+    # Two cars return together, the same model in different finishes (the other one similar
+    # enough to pass the claim's bars); the first one's detection lies nearer to where the
+    # other was lost (carried positions are off after a long absence).
+    rng = np.random.default_rng(3)
+    bg = ground(rng)
+    first, other = car(rng), lookalike(rng)
+    at = (80, 120)
+    frame = paste(bg, (first, at))
+    det = box(first, at)
+    pool = _two_lost_cars(LearningConfig(), bg, first, other)
+    assert pool.lost[2].distance_boxes(det) < pool.lost[1].distance_boxes(det)
+    sims = {tid: pool.lost[tid].model.similarity(frame, det) for tid in (1, 2)}
+    assert sims[1] > sims[2] + ReacquireConfig().claim_similarity_margin
+    assert pool.claim(frame)(det) == 1 and 1 in pool.models and list(pool.lost) == [2]
+    # Position alone (an infinite margin) would have given it the nearer one's ID.
+    by_position = LearningConfig(reacquire=ReacquireConfig(claim_similarity_margin=float("inf")))
+    pool = _two_lost_cars(by_position, bg, first, other)
+    assert pool.claim(frame)(det) == 2
+
+
+def test_among_look_alikes_the_nearest_lost_target_claims() -> None:
+    rng = np.random.default_rng(4)
+    bg = ground(rng)
+    one = car(rng)
+    at = (80, 120)  # nearer to where track 2 was lost
+    frame = paste(bg, (one, at))
+    pool = _two_lost_cars(LearningConfig(), bg, one, one.copy())
+    sims = [pool.lost[tid].model.similarity(frame, box(one, at)) for tid in (1, 2)]
+    assert abs(sims[0] - sims[1]) <= ReacquireConfig().claim_similarity_margin
+    assert pool.claim(frame)(box(one, at)) == 2

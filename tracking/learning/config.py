@@ -294,6 +294,10 @@ class ReacquireConfig:
     claim_candidates: int = 2
     # Relative NN similarity of the detection's box needed to become a candidate at all.
     claim_min_similarity: float = 0.5
+    # Of the candidates, only those within this margin of the most similar are tried (nearest
+    # first): larger lets position decide more often (right among look-alikes, whose
+    # similarities differ by chance), smaller lets appearance (right among distinct vehicles).
+    claim_similarity_margin: float = 0.1
     # A full-frame hit on a window a live track already overlaps by this IoU is that track,
     # not the lost target.
     live_iou: float = 0.2
@@ -316,6 +320,8 @@ class ReacquireConfig:
             _require(self, n, _int(getattr(self, n)) and getattr(self, n) >= 0, "an int >= 0")
         _require(self, "claim_min_similarity", _finite(self.claim_min_similarity) and 0 <= self.claim_min_similarity < 1,
                  "in [0, 1)")
+        _require(self, "claim_similarity_margin", isinstance(self.claim_similarity_margin, numbers.Real)
+                 and self.claim_similarity_margin >= 0, "a number >= 0 (inf: the nearest candidate always)")
         _require(self, "live_iou", _finite(self.live_iou) and 0 <= self.live_iou < 1, "in [0, 1)")
         _require(self, "scan_min_similarity", _finite(self.scan_min_similarity) and 0 <= self.scan_min_similarity < 1,
                  "in [0, 1)")

@@ -138,12 +138,18 @@ class ModelPool:
             # target (similar enough, within reach) is tried first.
             near = sorted((lt.distance_boxes(det_xywh_px), tid) for tid, lt in self.lost.items()
                           if lt.reachable(det_xywh_px, rc))
-            for _, tid in near[:rc.claim_candidates]:
-                model = self.lost[tid].model
-                sim = model.similarity(grey, det_xywh_px)
-                if sim < rc.claim_min_similarity:
+            sims = [(self.lost[tid].model.similarity(grey, det_xywh_px), tid) for _, tid in near[:rc.claim_candidates]]
+            sims = [(sim, tid) for sim, tid in sims if sim >= rc.claim_min_similarity]
+            if not sims:
+                return None
+            # A clearly more similar candidate wins over a nearer one (two cars of different
+            # colours returning together); among look-alikes, whose similarities differ by
+            # chance, the nearest is tried first.
+            best = max(sim for sim, _ in sims)
+            for sim, tid in sims:  # nearest first
+                if sim < best - rc.claim_similarity_margin:
                     continue
-                found = model.detect(grey, np.asarray(det_xywh_px, float)).box_xywh_px
+                found = self.lost[tid].model.detect(grey, np.asarray(det_xywh_px, float)).box_xywh_px
                 if found is not None or sim >= nn_thr:
                     self._revive(tid, det_xywh_px)
                     return tid
