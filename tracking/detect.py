@@ -277,13 +277,12 @@ def _merge_fragments(labels: np.ndarray, pts: np.ndarray, flow: np.ndarray, grey
     if n == 0:
         return labels
     noise = np.flatnonzero(labels < 0)
-    order = np.argsort(labels, kind="stable")
-    counts = np.bincount(labels[labels >= 0], minlength=n)
-    starts = np.r_[0, np.cumsum(counts)[:-1]] + len(noise)  # sorted labels: the noise (-1) first
-    sp, sf = pts[order], flow[order]
-    lo = np.r_[np.minimum.reduceat(sp[len(noise):], starts - len(noise), axis=0), pts[noise]]
-    hi = np.r_[np.maximum.reduceat(sp[len(noise):], starts - len(noise), axis=0), pts[noise]]
-    fl = np.r_[np.add.reduceat(sf[len(noise):], starts - len(noise), axis=0) / counts[:, None], flow[noise]]
+    member = np.argsort(labels, kind="stable")[len(noise):]  # clustered corners, by label
+    counts = np.bincount(labels[member], minlength=n)
+    starts = np.r_[0, np.cumsum(counts)[:-1]]
+    lo = np.r_[np.minimum.reduceat(pts[member], starts, axis=0), pts[noise]]
+    hi = np.r_[np.maximum.reduceat(pts[member], starts, axis=0), pts[noise]]
+    fl = np.r_[np.add.reduceat(flow[member], starts, axis=0) / counts[:, None], flow[noise]]
     boxes = np.hstack([lo - config.pad_px, hi + config.pad_px])  # clusters 0..n-1, then each noise corner
     centres = (boxes[:, :2] + boxes[:, 2:]) / 2
     speed = np.linalg.norm(fl, axis=1)

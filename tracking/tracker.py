@@ -217,9 +217,10 @@ class Tracker:
             e.coast_s = 0.0 if measured else e.coast_s + float(dt_s)
             e.recent = (e.recent + (measured,))[-win:]
             outside = _outside(e.filt.xywh_px, image_size, cfg.exit_margin_px)
-            e.undetected_s = 0.0 if measured and not e.searched else e.undetected_s + float(dt_s)
-            e.probation = e.probation and not (measured and not e.searched)
-            e.detected = (e.detected + (measured and not e.searched,))[-cfg.share_window_frames:]
+            detected = measured and not e.searched  # a motion detection, not a cascade search
+            e.undetected_s = 0.0 if detected else e.undetected_s + float(dt_s)
+            e.probation = e.probation and not detected
+            e.detected = (e.detected + (detected,))[-cfg.share_window_frames:]
             share = sum(e.detected) / len(e.detected) if len(e.detected) >= cfg.share_window_frames else 1.0
             e.state = next_state(e.state, measured, e.hits, e.age, e.misses, e.coast_s, outside, cfg, e.undetected_s,
                                  share)

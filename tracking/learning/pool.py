@@ -250,7 +250,7 @@ class ModelPool:
             # The whole frame offers chance look-alikes: the box restored must look like the
             # target beyond the tracking bar. Only the nearest group is judged; trying the next
             # ones as well gave more chances to a chance match (more phantoms, measured).
-            if rc.scan_min_similarity and lt.model.similarity(grey, box) < rc.scan_min_similarity:
+            if rc.scan_min_similarity and lt.model.similarity(pf, box) < rc.scan_min_similarity:
                 continue
             self._probation[tid] = self._revive(tid, box)
             found.append((tid, box))
