@@ -11,7 +11,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from tracking.config import DetectConfig
-from tracking.detect import CandidateSet, carry_boxes, cluster_outliers, refine_box, update_persistence
+from tracking.detect import (CandidateSet, carry_boxes, cluster_outliers, refine_box, shadow_at, shadow_maps,
+                             update_persistence)
 from tracking.types import Detections
 
 SIZE = (640, 480)
@@ -221,6 +222,24 @@ def test_corners_on_a_moving_shadow_are_left_out_of_the_box() -> None:
     # Switched off, the box reaches the shadow's far edge as before.
     off = cluster_outliers(pts, flow, replace(cfg, shadow=False), (320, 240), (_PREV, _CUR, _H))
     assert off.xywh_px[0][0] == pytest.approx(_SHADOW_X0)
+
+
+def test_corners_on_the_shadow_are_flagged_as_the_shadow_map_flags_their_pixels() -> None:
+    cfg = replace(CFG, shadow=True)
+    pts = _shadow_points()
+    flags = shadow_at(pts, _PREV, _CUR, _H, cfg)
+    assert flags.tolist() == [False] * 6 + [True] * 2  # the block's corners, then the shadow's
+    # Per corner (one patch each) as the map of the whole window: every pixel around the block.
+    roi = (40, 40, 120, 120)
+    shift = np.array([[1.0, 0.0, -roi[0]], [0.0, 1.0, -roi[1]], [0.0, 0.0, 1.0]])
+    cur = _CUR[roi[1]:roi[3], roi[0]:roi[2]]
+    warped = cv2.warpPerspective(_PREV, shift @ _H, (roi[2] - roi[0], roi[3] - roi[1]), flags=cv2.INTER_LINEAR)
+    window, _ = shadow_maps(cur, warped, cv2.absdiff(cur, warped) > cfg.refine_diff_min, cfg)
+    ys, xs = np.mgrid[roi[1] + 5:roi[3] - 5, roi[0] + 5:roi[2] - 5]
+    grid = np.stack([xs.ravel(), ys.ravel()], axis=1).astype(float)
+    expected = window[ys.ravel() - roi[1], xs.ravel() - roi[0]]
+    assert expected.sum() > 50  # the shadow strip is in the window
+    np.testing.assert_array_equal(shadow_at(grid, _PREV, _CUR, _H, cfg), expected)
 
 
 def test_refined_box_grows_less_into_a_moving_shadow() -> None:

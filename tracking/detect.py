@@ -32,6 +32,7 @@ from tracking.types import Detections, MotionEstimate
 __all__ = [
     "refine_box",
     "shadow_maps",
+    "shadow_at",
     "cluster_outliers",
     "detect_moving",
     "Candidate",
@@ -75,32 +76,10 @@ def _compare(
     return cur, warped, diff > config.refine_diff_min, moving
 
 
-def shadow_maps(
-    cur: np.ndarray, warped: np.ndarray, changed: np.ndarray, config: DetectConfig
-) -> tuple[np.ndarray, np.ndarray]:
-    """Where the change between two registered grey windows looks like a moving cast shadow.
-
-    A shadow arriving on the ground darkens it by a gain (``shadow_gain_min``..``_max``), one
-    leaving brightens it by the inverse, and either way the ground's texture stays: within a
-    ``shadow_win_px`` window the changed pixels of this frame and the warped previous one are
-    strongly correlated (>= ``shadow_ncc_min``), whereas a vehicle's body replaces the texture;
-    and a gain explains the change within ``shadow_gain_vs_shift`` times as well as a shift.
-    Returns ``(window, pixel)``: ``window`` marks pixels whose surroundings changed like a
-    shadow (what a corner is judged by), ``pixel`` the changed pixels that are themselves a
-    shadow's gain (what a box may not grow into). A window with fewer than ``shadow_win_px``
-    changed pixels, or flat on either side, is not called a shadow.
-    """
-    c = cur.astype(np.float32)
-    w = warped.astype(np.float32)
-    m = changed.astype(np.float32)
-    gain = (c + 1.0) / (w + 1.0)
-    lo, hi = config.shadow_gain_min, config.shadow_gain_max
-    in_gain = ((gain >= lo) & (gain <= hi)) | ((gain >= 1.0 / hi) & (gain <= 1.0 / lo))
-    k = (config.shadow_win_px, config.shadow_win_px)
-
-    def box(a: np.ndarray) -> np.ndarray:
-        return cv2.boxFilter(a, cv2.CV_32F, k, normalize=False, borderType=cv2.BORDER_CONSTANT)
-
+def _shadow_window(c: np.ndarray, w: np.ndarray, m: np.ndarray, gx: np.ndarray, gy: np.ndarray,
+                   in_gain: np.ndarray, box, config: DetectConfig) -> np.ndarray:
+    """The shadow test of :func:`shadow_maps` on window sums: ``box`` sums an array over each
+    window (a box filter over a map, or a sum over each corner's patch), the rest is per pixel."""
     mc, mw = m * c, m * w
     n = box(m)
     sc, sw = box(mc), box(mw)
@@ -116,9 +95,6 @@ def shadow_maps(
     # A smooth dark object shifted by less than its blur also correlates with its previous
     # self; but its change is a shift (d = -f . grad), a shadow's a gain on the texture (d ∝ w).
     # A shadow's edge is a shift too, so the gain fit need only be not much worse.
-    mean = 0.5 * (c + w)
-    gx = cv2.Sobel(mean, cv2.CV_32F, 1, 0, ksize=1, scale=0.5)
-    gy = cv2.Sobel(mean, cv2.CV_32F, 0, 1, ksize=1, scale=0.5)
     md = m * (c - w)
     dd = box(md * (c - w))
     dw = box(md * w)
@@ -128,8 +104,81 @@ def shadow_maps(
     bx, by = box(md * gx), box(md * gy)
     det = np.maximum(axx * ayy - axy * axy, 1e-6)
     res_shift = dd - (ayy * bx * bx - 2 * axy * bx * by + axx * by * by) / det
-    window = ok & (ncc >= config.shadow_ncc_min) & (share >= 0.5) & (res_gain <= config.shadow_gain_vs_shift * res_shift)
+    return ok & (ncc >= config.shadow_ncc_min) & (share >= 0.5) & (res_gain <= config.shadow_gain_vs_shift * res_shift)
+
+
+def _in_gain(c: np.ndarray, w: np.ndarray, config: DetectConfig) -> np.ndarray:
+    """Pixels whose change is a shadow's gain: darkened within the range, or brightened by its inverse."""
+    gain = (c + 1.0) / (w + 1.0)
+    lo, hi = config.shadow_gain_min, config.shadow_gain_max
+    return ((gain >= lo) & (gain <= hi)) | ((gain >= 1.0 / hi) & (gain <= 1.0 / lo))
+
+
+def shadow_maps(
+    cur: np.ndarray, warped: np.ndarray, changed: np.ndarray, config: DetectConfig
+) -> tuple[np.ndarray, np.ndarray]:
+    """Where the change between two registered grey windows looks like a moving cast shadow.
+
+    A shadow arriving on the ground darkens it by a gain (``shadow_gain_min``..``_max``), one
+    leaving brightens it by the inverse, and either way the ground's texture stays: within a
+    ``shadow_win_px`` window the changed pixels of this frame and the warped previous one are
+    strongly correlated (>= ``shadow_ncc_min``), whereas a vehicle's body replaces the texture;
+    and a gain explains the change within ``shadow_gain_vs_shift`` times as well as a shift.
+    Returns ``(window, pixel)``: ``window`` marks pixels whose surroundings changed like a
+    shadow (what a corner is judged by, see :func:`shadow_at`), ``pixel`` the changed pixels
+    that are themselves a shadow's gain (what a box may not grow into). A window with fewer
+    than ``shadow_win_px`` changed pixels, or flat on either side, is not called a shadow.
+    """
+    c = cur.astype(np.float32)
+    w = warped.astype(np.float32)
+    m = changed.astype(np.float32)
+    in_gain = _in_gain(c, w, config)
+    k = (config.shadow_win_px, config.shadow_win_px)
+
+    def box(a: np.ndarray) -> np.ndarray:
+        return cv2.boxFilter(a, cv2.CV_32F, k, normalize=False, borderType=cv2.BORDER_CONSTANT)
+
+    mean = 0.5 * (c + w)
+    gx = cv2.Sobel(mean, cv2.CV_32F, 1, 0, ksize=1, scale=0.5)
+    gy = cv2.Sobel(mean, cv2.CV_32F, 0, 1, ksize=1, scale=0.5)
+    window = _shadow_window(c, w, m, gx, gy, in_gain, box, config)
     return window, changed & in_gain & window
+
+
+def shadow_at(
+    points_px: np.ndarray, grey_prev: np.ndarray, grey_cur: np.ndarray, h_prev_to_cur: np.ndarray,
+    config: DetectConfig,
+) -> np.ndarray:
+    """Which corners sit where the change looks like a moving cast shadow: :func:`shadow_maps`'
+    ``window`` at each corner's pixel, computed on that pixel's window alone.
+
+    One gather of every corner's patch (the previous frame sampled through the homography)
+    instead of a map per cluster: a frame's corners are judged in one pass, not one per blob.
+    """
+    pts = np.asarray(points_px, float).reshape(-1, 2)
+    if len(pts) == 0:
+        return np.zeros(0, bool)
+    r = config.shadow_win_px // 2 + 1  # the window plus one pixel for the gradient
+    hgt, wid = grey_cur.shape[:2]
+    ix = np.clip(np.rint(pts[:, 0]).astype(int), 0, wid - 1)
+    iy = np.clip(np.rint(pts[:, 1]).astype(int), 0, hgt - 1)
+    d = np.arange(-r, r + 1)
+    shape = (len(pts), len(d), len(d))  # (corner, row, column)
+    xs = np.broadcast_to(np.clip(ix[:, None] + d, 0, wid - 1)[:, None, :], shape)
+    ys = np.broadcast_to(np.clip(iy[:, None] + d, 0, hgt - 1)[:, :, None], shape)
+    cur = grey_cur[ys, xs].astype(np.float32)
+    # The previous frame where each patch pixel was: what warpPerspective of a window gives.
+    src = apply_homography(np.linalg.inv(h_prev_to_cur), np.stack([xs.ravel(), ys.ravel()], axis=1).astype(float))
+    src = src.astype(np.float32).reshape(len(pts), -1, 2)  # a row per corner: remap takes < 32767 rows
+    warped = np.concatenate([
+        cv2.remap(grey_prev, chunk[..., 0], chunk[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        for chunk in np.array_split(src, -(-len(pts) // 30000))]).reshape(shape).astype(np.float32)
+    mean = 0.5 * (cur + warped)
+    gx = 0.5 * (mean[:, 1:-1, 2:] - mean[:, 1:-1, :-2])
+    gy = 0.5 * (mean[:, 2:, 1:-1] - mean[:, :-2, 1:-1])
+    c, w = cur[:, 1:-1, 1:-1], warped[:, 1:-1, 1:-1]
+    m = (np.abs(c - w) > config.refine_diff_min).astype(np.float32)
+    return _shadow_window(c, w, m, gx, gy, _in_gain(c, w, config), lambda a: a.sum(axis=(1, 2)), config)
 
 
 def _grow(
@@ -193,28 +242,6 @@ def refine_box(
     if config.shadow:
         moving = moving & ~shadow_maps(cur, warped, changed, config)[1]
     return _grow(xyxy_px, flow_px, roi, moving)
-
-
-def _off_shadow(
-    points_px: np.ndarray, frames: tuple[np.ndarray, np.ndarray, np.ndarray], config: DetectConfig
-) -> np.ndarray:
-    """Which of a cluster's corners do not sit on a moving cast shadow (:func:`shadow_maps`).
-
-    A shadow's corners move with its vehicle, so they are outliers of the background like the
-    vehicle's, and widen its box on the shadow side. All kept when every one looks like shadow:
-    a cluster with no vehicle corner left is more likely a bland vehicle than a lone shadow.
-    """
-    grey_prev, grey_cur, h = frames
-    lo, hi = points_px.min(axis=0), points_px.max(axis=0)
-    roi = _roi(np.r_[lo, hi], config.shadow_win_px, grey_cur.shape)
-    if roi[2] - roi[0] < 3 or roi[3] - roi[1] < 3:
-        return np.ones(len(points_px), bool)
-    cur, warped, changed, _ = _compare(roi, grey_prev, grey_cur, h, config)
-    window = shadow_maps(cur, warped, changed, config)[0]
-    ix = np.clip(np.round(points_px[:, 0]).astype(int) - roi[0], 0, window.shape[1] - 1)
-    iy = np.clip(np.round(points_px[:, 1]).astype(int) - roi[1], 0, window.shape[0] - 1)
-    keep = ~window[iy, ix]
-    return keep if keep.any() else np.ones(len(points_px), bool)
 
 
 def _exit_distance(half_w: float, half_h: float, ux: float, uy: float) -> float:
@@ -364,12 +391,18 @@ def cluster_outliers(
     w, h = image_size
     m = config.border_margin_px
     speed = np.linalg.norm(flow, axis=1)
+    # A shadow's corners move with its vehicle, so they are outliers of the background like the
+    # vehicle's, and widen its box on the shadow side: left out. A cluster that is all shadow
+    # keeps them: with no vehicle corner left it is more likely a bland vehicle than a lone shadow.
+    on_shadow = np.zeros(len(pts), bool)
+    if frames is not None and config.shadow:
+        on_shadow[labels >= 0] = shadow_at(pts[labels >= 0], *frames, config)
     boxes, scores, counts = [], [], []
     for lab in range(labels.max() + 1):
         member = labels == lab
         p, f = pts[member], flow[member]
-        if frames is not None and config.shadow:
-            keep = _off_shadow(p, frames, config)
+        keep = ~on_shadow[member]
+        if keep.any():
             p, f = p[keep], f[keep]
         x0, y0 = np.maximum(p.min(axis=0) - config.pad_px, 0.0)
         x1, y1 = np.minimum(p.max(axis=0) + config.pad_px, (w, h))
