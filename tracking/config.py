@@ -130,13 +130,14 @@ class DetectConfig:
     # Misregistration (px) forgiven at edges: the threshold rises by this times the gradient.
     refine_misreg_px: float = 1.0
     # Leave moving cast shadows out of boxes (corners on them, and their difference pixels when
-    # refining): boxes fit the vehicle, not vehicle plus shadow, but a dark vehicle over bland
-    # ground that happens to look like darkened ground can lose corners; costs ~1 ms/frame.
-    # Off by default: boxes get closer to the vehicles (out-of-view median width 1.56 -> 1.21 x
-    # the truth) and MOTA rises on 3 of 4 scenarios, but the full system's identities suffer
-    # (seed 0, IDF1 on / off: out-of-view 0.46 / 0.66, pan-convoy 0.59 / 0.62, orbit 0.31 /
-    # 0.24, occlusion 0.21 / 0.21); egtest01 coverage 86.7 % against 87.5 %.
-    shadow: bool = False
+    # refining): boxes fit the vehicle, not vehicle plus shadow (out-of-view median width 1.58 ->
+    # 1.21 x the truth), but a dark vehicle over bland ground that looks like darkened ground
+    # can lose corners. ~0.6 ms/frame in busy. Full system on bench.track's clips, seeds 0 / 1,
+    # off -> on: MOTA out-of-view 0.27 -> 0.50 / 0.22 -> 0.60, orbit -0.41 -> -0.18 / -0.28 ->
+    # 0.00; IDF1 orbit 0.29 -> 0.36 / 0.35 -> 0.43, out-of-view 0.65 -> 0.61 / 0.63 -> 0.69,
+    # pan-convoy 0.62 -> 0.58 / 0.69 -> 0.71, occlusion 0.29 -> 0.30 / 0.30 -> 0.28 (the
+    # falls are single claims going either way); egtest01 IoU 0.65 -> 0.64, truck4 recall 0.13 -> 0.27.
+    shadow: bool = True
     # Darkest gain a shadow applies to the ground (a leaving one brightens by the inverse):
     # lower admits deeper shadows, and dark vehicles arriving over bright ground.
     shadow_gain_min: float = 0.35
