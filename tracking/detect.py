@@ -168,8 +168,8 @@ def shadow_at(
     ys = np.broadcast_to(np.clip(iy[:, None] + d, 0, hgt - 1)[:, :, None], shape)
     cur = grey_cur[ys, xs].astype(np.float32)
     # The previous frame where each patch pixel was: what warpPerspective of a window gives.
-    src = apply_homography(np.linalg.inv(h_prev_to_cur), np.stack([xs.ravel(), ys.ravel()], axis=1).astype(float))
-    src = src.astype(np.float32).reshape(len(pts), -1, 2)  # a row per corner: remap takes < 32767 rows
+    grid = np.stack([xs, ys], axis=-1).astype(np.float32).reshape(len(pts), -1, 2)  # a row per corner
+    src = cv2.perspectiveTransform(grid, np.linalg.inv(h_prev_to_cur))  # remap takes < 32767 rows
     warped = np.concatenate([
         cv2.remap(grey_prev, chunk[..., 0], chunk[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
         for chunk in np.array_split(src, -(-len(pts) // 30000))]).reshape(shape).astype(np.float32)
