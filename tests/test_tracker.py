@@ -78,6 +78,43 @@ def test_leaving_the_view_removes_before_the_timeout() -> None:
     assert trk.removed[0].state is R
 
 
+def _leaving_right(seed: int) -> tuple[Tracker, list[Track]]:
+    """A 20x10 box at 3 px/frame (90 px/s) to the right, detected with +-1.5 px jitter and
+    clipped by the image's right border as it leaves; the tracks of every frame."""
+    rng = np.random.default_rng(seed)
+    trk, seen = Tracker(), []
+    for k in range(80):
+        x0, y0 = 400.0 + 3.0 * k + rng.uniform(-1.5, 1.5), 200.0 + rng.uniform(-1.5, 1.5)
+        x1 = min(x0 + 20.0, SIZE[0])
+        out = trk.update(dets((x0, y0, x1 - x0, 10.0)) if x1 - x0 >= 4 else dets(), shift(0, 0), DT, SIZE)
+        seen += list(out)
+    return trk, seen
+
+
+def test_travel_velocity_averages_the_jitter_and_ignores_the_clipped_boxes() -> None:
+    truth = np.array([90.0, 0.0])
+    for seed in range(3):
+        trk, seen = _leaving_right(seed)
+        inside = [t for t in seen if t.state is C and t.xywh_px[0] + t.xywh_px[2] < SIZE[0] - 1 and t.age_frames > 20]
+        kf_err = [np.linalg.norm(np.subtract(t.velocity_px_s, truth)) for t in inside]
+        travel_err = [np.linalg.norm(np.subtract(t.travel_velocity_px_s, truth)) for t in inside]
+        assert np.mean(travel_err) < 0.5 * np.mean(kf_err), (np.mean(travel_err), np.mean(kf_err))
+        # Clipped at the border the measured centroid slows; the travel velocity does not.
+        last = seen[-1] if not trk.removed else trk.removed[0]
+        assert last.velocity_px_s[0] < 0.8 * truth[0]
+        assert np.linalg.norm(np.subtract(last.travel_velocity_px_s, truth)) < 12.0
+
+
+def test_travel_velocity_is_carried_into_the_new_image() -> None:
+    trk = Tracker()
+    for k in range(12):
+        (t,) = trk.update(dets((100.0 + 3 * k, 200, 20, 10)), shift(0, 0), DT, SIZE)
+    assert t.travel_velocity_px_s == pytest.approx((90.0, 0.0), abs=5.0)
+    zoom = np.diag([2.0, 2.0, 1.0])  # the camera zooms in 2x: image velocities double
+    (t,) = trk.update(dets(), zoom, DT, SIZE)
+    assert t.travel_velocity_px_s == pytest.approx((180.0, 0.0), abs=10.0)
+
+
 def test_ids_are_never_reused_and_come_from_the_injected_counter() -> None:
     trk = Tracker(TrackerConfig(), ids=itertools.count(100))
     box = (300, 300, 20, 20)
@@ -203,6 +240,7 @@ def test_bad_dt_is_refused() -> None:
     (TrackerConfig, "max_coast_frames", 0, ">= 1"),
     (TrackerConfig, "exit_margin_px", -1.0, ">= 0"),
     (TrackerConfig, "restore_probation_s", -0.1, ">= 0 (0 disables)"),
+    (TrackerConfig, "travel_alpha", 0.0, "in (0, 1]"),
     (AssociationConfig, "overlap_th", 1.0, "in (0, 1)"),
     (AssociationConfig, "split_resize_max_area_ratio", 0.5, "a number >= 1 (inf: no limit)"),
 ])

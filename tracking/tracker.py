@@ -23,7 +23,7 @@ import numpy as np
 
 from tracking.association import TrackAction, associate
 from tracking.geometry import intersection_area
-from tracking.kalman import BoxFilter
+from tracking.kalman import BoxFilter, homography_jacobian
 from tracking.track_config import TrackerConfig
 from tracking.types import Detections
 
@@ -61,6 +61,11 @@ class Track:
     # This frame's measurement (the associated detection, or the search result), None if none:
     # the P-expert learns from it when ``action`` is CORRECT and ``searched`` is False.
     measured_xywh_px: tuple[float, float, float, float] | None = None
+    # Velocity averaged over the frames a detection measured the whole box (after the first
+    # few, while the filter's velocity still starts from 0), None before any: what a lost target
+    # is carried on. The filter's own jumps with every box, and slows as the box is clipped
+    # at the border where the target leaves the view.
+    travel_velocity_px_s: tuple[float, float] | None = None
 
 
 # Given a predicted track the association did not correct, return a measured xywh_px box or None.
@@ -108,11 +113,21 @@ class _Entry:
     undetected_s: float = 0.0
     detected: tuple[bool, ...] = ()
     probation: bool = False  # restored by a scan, no detection since
+    travel_v: np.ndarray | None = None  # px/s, this image's coordinates
+    travel_n: int = 0  # samples in travel_v
 
     def view(self, window: int) -> Track:
+        travel = None if self.travel_v is None else (float(self.travel_v[0]), float(self.travel_v[1]))
         return Track(self.id, self.state, tuple(float(v) for v in self.filt.xywh_px),
                      tuple(float(v) for v in self.filt.velocity_px_s), sum(self.recent) / window,
-                     self.age, self.hits, self.misses, self.coast_s, self.action, self.searched, self.measured)
+                     self.age, self.hits, self.misses, self.coast_s, self.action, self.searched, self.measured,
+                     travel)
+
+
+def _inside(xywh_px: np.ndarray, image_size: tuple[int, int]) -> bool:
+    """The whole box is in the image (not clipped by its border)."""
+    x, y, w, h = (float(v) for v in xywh_px)
+    return x > 0.5 and y > 0.5 and x + w < image_size[0] - 0.5 and y + h < image_size[1] - 0.5
 
 
 def _outside(xywh_px: np.ndarray, image_size: tuple[int, int], margin_px: float) -> bool:
@@ -187,6 +202,8 @@ class Tracker:
             raise ValueError(f"Tracker.update: dt_s must be a finite number >= 0, got {dt_s!r}")
         cfg, win = self.config, self.config.window_frames
         for e in self._entries:
+            if e.travel_v is not None and h_prev_to_cur is not None:
+                e.travel_v = homography_jacobian(h_prev_to_cur, e.filt.kf.x[:2]) @ e.travel_v
             e.filt.carry(h_prev_to_cur)
             e.filt.predict(dt_s)
         det = np.asarray(detections.xywh_px, float).reshape(-1, 4)
@@ -218,6 +235,11 @@ class Tracker:
             e.recent = (e.recent + (measured,))[-win:]
             outside = _outside(e.filt.xywh_px, image_size, cfg.exit_margin_px)
             detected = measured and not e.searched  # a motion detection, not a cascade search
+            if detected and e.hits > cfg.confirm_hits and _inside(box, image_size):
+                # The plain mean of the first samples, then exponential: no one sample dominates.
+                e.travel_n += 1
+                v = e.filt.velocity_px_s
+                e.travel_v = v if e.travel_v is None else e.travel_v + max(cfg.travel_alpha, 1.0 / e.travel_n) * (v - e.travel_v)
             e.undetected_s = 0.0 if detected else e.undetected_s + float(dt_s)
             e.probation = e.probation and not detected
             e.detected = (e.detected + (detected,))[-cfg.share_window_frames:]

@@ -4,6 +4,8 @@ claim goes to."""
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 
 from tracking.geometry import iou_matrix
@@ -161,3 +163,34 @@ def test_among_look_alikes_the_nearest_lost_target_claims() -> None:
     sims = [pool.lost[tid].model.similarity(frame, box(one, at)) for tid in (1, 2)]
     assert abs(sims[0] - sims[1]) <= ReacquireConfig().claim_similarity_margin
     assert pool.claim(frame)(box(one, at)) == 2
+
+
+def test_a_lost_target_where_it_should_be_is_claimed_on_less_similarity() -> None:
+    rng = np.random.default_rng(2)
+    bg = ground(rng)
+    the_car = car(rng)
+    pool = _lost_car_pool(LearningConfig(), rng, bg, the_car)
+    lost_at = pool.lost[1].xywh_px  # lost standing still: it should be where it was
+    length = float(lost_at[2:].max())
+    near_xy, far_xy = (int(lost_at[0]) + 3, int(lost_at[1])), (int(lost_at[0] + 3 * length), int(lost_at[1]))
+    # It returns seen anew (another angle, light, blur): like itself, but not exactly.
+    seen = np.clip(the_car * 0.8 + rng.normal(0.0, 25.0, the_car.shape), 0, 255).astype(np.uint8)
+    sims = {}
+    for name, xy in (("near", near_xy), ("far", far_xy)):
+        sims[name] = pool.lost[1].model.similarity(paste(bg, (seen, xy)), box(seen, xy))
+    assert 0.3 < min(sims.values()) and max(sims.values()) < 0.98, sims
+    # Bars set around the real similarities: both below the general bar, above the near one.
+    rc = ReacquireConfig(claim_min_similarity=min(max(sims.values()) + 0.01, 0.99),
+                         claim_near_min_similarity=min(sims.values()) - 0.01)
+    for name, xy, claimed in (("near", near_xy, 1), ("far", far_xy, None)):
+        pool = _lost_car_pool(LearningConfig(reacquire=rc), np.random.default_rng(2), bg, the_car)
+        pool.begin_frame(np.eye(3), 1.0)  # a second unseen: 3 box lengths is within reach
+        det = box(seen, xy)
+        assert pool.lost[1].reachable(det, rc)
+        assert (pool.lost[1].distance_boxes(det) <= rc.claim_near_boxes) == (name == "near")
+        assert pool.claim(paste(bg, (seen, xy)))(det) == claimed, name
+    # Without the near rule the near one is turned away too.
+    strict = LearningConfig(reacquire=dataclasses.replace(rc, claim_near_boxes=0.0))
+    pool = _lost_car_pool(strict, np.random.default_rng(2), bg, the_car)
+    pool.begin_frame(np.eye(3), 1.0)
+    assert pool.claim(paste(bg, (seen, near_xy)))(box(seen, near_xy)) is None

@@ -298,6 +298,16 @@ class ReacquireConfig:
     # first): larger lets position decide more often (right among look-alikes, whose
     # similarities differ by chance), smaller lets appearance (right among distinct vehicles).
     claim_similarity_margin: float = 0.1
+    # A lost target predicted (carried on at its travel velocity) within claim_near_boxes box
+    # lengths of the detection needs only claim_near_min_similarity, and no local cascade hit:
+    # where it should be and looking like it. Look-alikes and a changed view leave the
+    # relative similarity near 0.5 either side (out-of-view: the right car at 0.49 while 0.13
+    # box lengths from where it should be), so appearance alone turned returning cars away.
+    # Full system, bench.track's clips, seeds 0 / 1, IDF1 1.0 -> 2.0 box lengths: out-of-view
+    # 0.63 -> 0.79 / 0.78 -> 0.78, pan-convoy 0.56 -> 0.61 / 0.73 -> 0.73, occlusion and orbit
+    # unchanged; larger lets a look-alike behind claim where carried positions are off.
+    claim_near_boxes: float = 2.0
+    claim_near_min_similarity: float = 0.4
     # A full-frame hit on a window a live track already overlaps by this IoU is that track,
     # not the lost target.
     live_iou: float = 0.2
@@ -322,6 +332,10 @@ class ReacquireConfig:
                  "in [0, 1)")
         _require(self, "claim_similarity_margin", isinstance(self.claim_similarity_margin, numbers.Real)
                  and self.claim_similarity_margin >= 0, "a number >= 0 (inf: the nearest candidate always)")
+        _require(self, "claim_near_boxes", _finite(self.claim_near_boxes) and self.claim_near_boxes >= 0,
+                 "a finite number >= 0")
+        _require(self, "claim_near_min_similarity", _finite(self.claim_near_min_similarity)
+                 and 0 <= self.claim_near_min_similarity < 1, "in [0, 1)")
         _require(self, "live_iou", _finite(self.live_iou) and 0 <= self.live_iou < 1, "in [0, 1)")
         _require(self, "scan_min_similarity", _finite(self.scan_min_similarity) and 0 <= self.scan_min_similarity < 1,
                  "in [0, 1)")

@@ -138,19 +138,20 @@ class ModelPool:
             # target (similar enough, within reach) is tried first.
             near = sorted((lt.distance_boxes(det_xywh_px), tid) for tid, lt in self.lost.items()
                           if lt.reachable(det_xywh_px, rc))
-            sims = [(self.lost[tid].model.similarity(grey, det_xywh_px), tid) for _, tid in near[:rc.claim_candidates]]
-            sims = [(sim, tid) for sim, tid in sims if sim >= rc.claim_min_similarity]
+            sims = [(self.lost[tid].model.similarity(grey, det_xywh_px), tid, d <= rc.claim_near_boxes)
+                    for d, tid in near[:rc.claim_candidates]]
+            sims = [(sim, tid, at) for sim, tid, at in sims
+                    if sim >= (rc.claim_near_min_similarity if at else rc.claim_min_similarity)]
             if not sims:
                 return None
             # A clearly more similar candidate wins over a nearer one (two cars of different
             # colours returning together); among look-alikes, whose similarities differ by
             # chance, the nearest is tried first.
-            best = max(sim for sim, _ in sims)
-            for sim, tid in sims:  # nearest first
+            best = max(sim for sim, _, _ in sims)
+            for sim, tid, at in sims:  # nearest first
                 if sim < best - rc.claim_similarity_margin:
                     continue
-                found = self.lost[tid].model.detect(grey, np.asarray(det_xywh_px, float)).box_xywh_px
-                if found is not None or sim >= nn_thr:
+                if at or sim >= nn_thr or self.lost[tid].model.detect(grey, np.asarray(det_xywh_px, float)).box_xywh_px is not None:
                     self._revive(tid, det_xywh_px)
                     return tid
             return None
@@ -176,8 +177,9 @@ class ModelPool:
         for t in removed:
             model = self.models.pop(t.id, None)
             if model is not None:
-                self.lost[t.id] = LostTarget(model, int(t_ns), np.asarray(t.xywh_px, float),
-                                             np.asarray(t.velocity_px_s, float))
+                # Carried on at its travel velocity: the filter's is noisy and slows at the border.
+                v = t.velocity_px_s if t.travel_velocity_px_s is None else t.travel_velocity_px_s
+                self.lost[t.id] = LostTarget(model, int(t_ns), np.asarray(t.xywh_px, float), np.asarray(v, float))
         rc = self.config.reacquire
         for tid in [tid for tid, lt in self.lost.items() if (t_ns - lt.lost_t_ns) * 1e-9 > rc.lost_timeout_s]:
             del self.lost[tid]
