@@ -122,7 +122,7 @@ class TrackerConfig:
     # Weight of each new velocity in a track's travel velocity (see ``Track.travel_velocity_px_s``),
     # updated only when a detection measures the whole box (a plain mean of the first 1/alpha):
     # smaller averages over more frames (the filter's velocity jumps with every box), larger
-    # follows turns sooner. Out-of-view, seed 1: a returning car's carried position 6.4 -> 0.7
+    # follows turns sooner. Out-of-view, seed 1: a returning car's carried position 6.2 -> 0.7
     # box lengths off after 3.5 s unseen, against the filter's velocity.
     travel_alpha: float = 0.1
     # Two confirmed tracks whose overlap covers this share of the smaller box are one target:

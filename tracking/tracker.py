@@ -239,7 +239,8 @@ class Tracker:
                 # The plain mean of the first samples, then exponential: no one sample dominates.
                 e.travel_n += 1
                 v = e.filt.velocity_px_s
-                e.travel_v = v if e.travel_v is None else e.travel_v + max(cfg.travel_alpha, 1.0 / e.travel_n) * (v - e.travel_v)
+                weight = max(cfg.travel_alpha, 1.0 / e.travel_n)
+                e.travel_v = v if e.travel_v is None else e.travel_v + weight * (v - e.travel_v)
             e.undetected_s = 0.0 if detected else e.undetected_s + float(dt_s)
             e.probation = e.probation and not detected
             e.detected = (e.detected + (detected,))[-cfg.share_window_frames:]

@@ -301,7 +301,7 @@ class ReacquireConfig:
     # A lost target predicted (carried on at its travel velocity) within claim_near_boxes box
     # lengths of the detection needs only claim_near_min_similarity, and no local cascade hit:
     # where it should be and looking like it. Look-alikes and a changed view leave the
-    # relative similarity near 0.5 either side (out-of-view: the right car at 0.49 while 0.13
+    # relative similarity near 0.5 either side (out-of-view: the right car at 0.49 while 0.7
     # box lengths from where it should be), so appearance alone turned returning cars away.
     # Full system, bench.track's clips, seeds 0 / 1, IDF1 1.0 -> 2.0 box lengths: out-of-view
     # 0.63 -> 0.79 / 0.78 -> 0.78, pan-convoy 0.56 -> 0.61 / 0.73 -> 0.73, occlusion and orbit

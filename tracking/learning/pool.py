@@ -151,7 +151,8 @@ class ModelPool:
             for sim, tid, at in sims:  # nearest first
                 if sim < best - rc.claim_similarity_margin:
                     continue
-                if at or sim >= nn_thr or self.lost[tid].model.detect(grey, np.asarray(det_xywh_px, float)).box_xywh_px is not None:
+                if at or sim >= nn_thr or self.lost[tid].model.detect(
+                        grey, np.asarray(det_xywh_px, float)).box_xywh_px is not None:
                     self._revive(tid, det_xywh_px)
                     return tid
             return None
