@@ -10,7 +10,9 @@ plus weighted residual flow, so vehicles passing each other separate; sparse cor
 grown to the motion-compensated frame difference (:func:`refine_box`), since a vehicle's few
 corners cover only part of its silhouette; the two ends of a bland vehicle (a black car, a
 truck's box: corners only at the ends) are joined when they move alike, along that motion, with
-the vehicle's shade between them rather than the road's (:func:`_merge_fragments`); and a
+the vehicle's shade between them rather than the road's (:func:`_merge_fragments`); corners
+on a moving cast shadow (the ground's texture under a gain) are left out of boxes
+(:func:`shadow_at`), since a shadow moves with its vehicle but is not part of it; and a
 confirmed candidate missed for a frame or two is still reported at its carried box (``coast``),
 bridging single-frame dropouts.
 """
@@ -169,8 +171,8 @@ def shadow_at(
     cur = grey_cur[ys, xs].astype(np.float32)
     # The previous frame where each patch pixel was: what warpPerspective of a window gives.
     grid = np.stack([xs, ys], axis=-1).astype(np.float32).reshape(len(pts), -1, 2)  # a row per corner
-    src = cv2.perspectiveTransform(grid, np.linalg.inv(h_prev_to_cur))  # remap takes < 32767 rows
-    warped = np.concatenate([
+    src = cv2.perspectiveTransform(grid, np.linalg.inv(h_prev_to_cur))
+    warped = np.concatenate([  # remap takes fewer than 32767 rows
         cv2.remap(grey_prev, chunk[..., 0], chunk[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
         for chunk in np.array_split(src, -(-len(pts) // 30000))]).reshape(shape).astype(np.float32)
     mean = 0.5 * (cur + warped)
