@@ -240,6 +240,9 @@ def test_corners_on_the_shadow_are_flagged_as_the_shadow_map_flags_their_pixels(
     expected = window[ys.ravel() - roi[1], xs.ravel() - roi[0]]
     assert expected.sum() > 50  # the shadow strip is in the window
     np.testing.assert_array_equal(shadow_at(grid, _PREV, _CUR, _H, cfg), expected)
+    # More corners than cv2.remap takes rows in one call: the same verdicts, in chunks.
+    many = np.tile(grid, (-(-30001 // len(grid)), 1))[:30001]
+    np.testing.assert_array_equal(shadow_at(many, _PREV, _CUR, _H, cfg), np.resize(expected, len(many)))
 
 
 def test_refined_box_grows_less_into_a_moving_shadow() -> None:
