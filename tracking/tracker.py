@@ -61,8 +61,8 @@ class Track:
     # This frame's measurement (the associated detection, or the search result), None if none:
     # the P-expert learns from it when ``action`` is CORRECT and ``searched`` is False.
     measured_xywh_px: tuple[float, float, float, float] | None = None
-    # Velocity averaged over the frames a detection measured the whole box (after the first
-    # few, while the filter's velocity still starts from 0), None before any: what a lost target
+    # Velocity averaged over the frames a detection measured the whole box (from the one after
+    # confirmation on: the filter's velocity starts from 0), None before any: what a lost target
     # is carried on. The filter's own jumps with every box, and slows as the box is clipped
     # at the border where the target leaves the view.
     travel_velocity_px_s: tuple[float, float] | None = None
