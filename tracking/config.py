@@ -133,10 +133,11 @@ class DetectConfig:
     # refining): boxes fit the vehicle, not vehicle plus shadow (out-of-view median width 1.58 ->
     # 1.21 x the truth), but a dark vehicle over bland ground that looks like darkened ground
     # can lose corners. Costs (bench.detect) 0.4-1.0 ms/frame, ~3.8 in busy (32 cars). Full
-    # system on bench.track's clips, seeds 0 / 1, off -> on: MOTA out-of-view 0.27 -> 0.50 / 0.22 -> 0.60, orbit -0.41 -> -0.18 / -0.28 ->
-    # 0.00; IDF1 orbit 0.29 -> 0.36 / 0.35 -> 0.43, out-of-view 0.65 -> 0.61 / 0.63 -> 0.69,
-    # pan-convoy 0.62 -> 0.58 / 0.69 -> 0.71, occlusion 0.29 -> 0.30 / 0.30 -> 0.28 (the
-    # falls are single claims going either way); egtest01 IoU 0.65 -> 0.64, truck4 recall 0.13 -> 0.27.
+    # system on bench.track's clips, seeds 0 / 1, off -> on: MOTA out-of-view 0.27 -> 0.50 /
+    # 0.22 -> 0.60, orbit -0.41 -> -0.18 / -0.28 -> 0.00; IDF1 orbit 0.29 -> 0.36 / 0.35 ->
+    # 0.43, out-of-view 0.65 -> 0.61 / 0.63 -> 0.69, pan-convoy 0.62 -> 0.58 / 0.69 -> 0.71,
+    # occlusion 0.29 -> 0.30 / 0.30 -> 0.28 (the falls are single claims going either way);
+    # egtest01 IoU 0.65 -> 0.64, truck4 recall 0.13 -> 0.27.
     shadow: bool = True
     # Darkest gain a shadow applies to the ground (a leaving one brightens by the inverse):
     # lower admits deeper shadows, and dark vehicles arriving over bright ground.
