@@ -3,6 +3,7 @@ duplicate suppression and the reach gate of lost targets (paper §5.3)."""
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 
 import numpy as np
@@ -111,6 +112,40 @@ def test_a_track_living_on_searches_between_rare_detections_is_dropped_not_lost(
     for k in range(60):
         trk2.update(_dets(box) if k % 2 == 0 else _dets(), np.eye(3), 0.04, (640, 480), search=lambda t: np.array(box, float))
     assert [t.id for t in trk2.tracks] == [1]
+
+
+def _rarely_detected_lifetime(cfg: TrackerConfig, claim_answers: list, every: int = 10,
+                              first: int = 1) -> tuple[int, list[int]]:
+    """Frames a track lives when detected in its ``first`` frames, then every ``every``-th
+    frame and searched in between; ``claim_answers`` are what the lost targets answer to
+    each claim (None: no lost target). Returns the frame it went and the IDs dropped then."""
+    answers = iter(claim_answers)
+    trk = Tracker(cfg, ids=itertools.count(1))
+    box = (100, 100, 20, 10)
+    search = lambda t: np.array(box, float)  # noqa: E731
+    claim = lambda d: next(answers, None)  # noqa: E731
+    for k in range(100):
+        dets = _dets(box) if k < first or k % every == 0 else _dets()
+        trk.update(dets, np.eye(3), 0.04, (640, 480), search=search, claim=claim)
+        if not trk.tracks:
+            return k, [t.id for t in trk.dropped]
+    return 100, [t.id for t in trk.tracks]
+
+
+def test_a_young_track_is_judged_early_but_a_restored_one_waits_for_the_whole_window() -> None:
+    cfg = TrackerConfig(confirm_hits=1, window_frames=1, min_detected_share=0.2, share_window_frames=40,
+                        share_min_frames=10, max_undetected_s=10.0)
+    # A new track: judged once it has 10 frames after its birth (1 detection in 10: 0.1 < 0.2).
+    assert _rarely_detected_lifetime(cfg, []) == (10, [1])
+    # Detected every 3rd frame it stays (a third of any window).
+    assert _rarely_detected_lifetime(cfg, [], every=3) == (100, [1])
+    # A lost target's ID claimed at birth: judged only over the full 40-frame window (4 in 40).
+    assert _rarely_detected_lifetime(cfg, [7]) == (40, [7])
+    # ... and one claimed while still tentative (its first detection was not recognised).
+    tentative = dataclasses.replace(cfg, confirm_hits=3, window_frames=3)
+    assert _rarely_detected_lifetime(tentative, [None, 7], first=2) == (40, [7])
+    # Not claimed, it is judged early: detected in frames 1, 2 and 10 after its birth, 3 in 16 < 0.2.
+    assert _rarely_detected_lifetime(tentative, [None, None], first=3) == (16, [1])
 
 
 def test_a_scan_restoration_no_detection_confirms_goes_back_to_the_lost_after_its_probation() -> None:

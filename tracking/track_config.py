@@ -109,6 +109,12 @@ class TrackerConfig:
     # between its rare detections (orbit). 0 disables.
     min_detected_share: float = 0.15
     share_window_frames: int = 50
+    # A younger track is judged over the frames it has once it has this many: a phantom on
+    # lane marks ends sooner (orbit: 50 -> 20 frames, full-system MOTA +0.08-0.11, seeds 0
+    # and 1). A restored track (a lost target claimed or re-found by a scan) waits for the
+    # whole window: it restarts its history as it re-enters the view, rarely detected at
+    # first, and judged early it would be dropped with its model (out-of-view IDF1 0.79 -> 0.49).
+    share_min_frames: int = 20
     # A lost target the full-frame scan restored is on probation until a motion detection
     # measures it: if none does within this time, the restoration was a chance match and the
     # track is removed back to the lost targets (where it had been, model kept), not dropped.
@@ -145,6 +151,9 @@ class TrackerConfig:
                  "a finite number >= 0 (0 disables)")
         _require(self, "share_window_frames", isinstance(self.share_window_frames, int) and self.share_window_frames >= 1,
                  "an int >= 1")
+        _require(self, "share_min_frames", isinstance(self.share_min_frames, int)
+                 and 1 <= self.share_min_frames <= self.share_window_frames,
+                 f"an int in [1, share_window_frames={self.share_window_frames}]")
         _require(self, "max_coast_frames", isinstance(self.max_coast_frames, int)
                  and self.max_coast_frames >= 1, "an int >= 1")
         _require(self, "duplicate_containment", _finite(self.duplicate_containment) and self.duplicate_containment > 0,

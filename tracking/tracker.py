@@ -113,6 +113,7 @@ class _Entry:
     undetected_s: float = 0.0
     detected: tuple[bool, ...] = ()
     probation: bool = False  # restored by a scan, no detection since
+    restored: bool = False  # a lost target's ID: its share waits for the whole window
     travel_v: np.ndarray | None = None  # px/s, this image's coordinates
     travel_n: int = 0  # samples in travel_v
 
@@ -244,7 +245,8 @@ class Tracker:
             e.undetected_s = 0.0 if detected else e.undetected_s + float(dt_s)
             e.probation = e.probation and not detected
             e.detected = (e.detected + (detected,))[-cfg.share_window_frames:]
-            share = sum(e.detected) / len(e.detected) if len(e.detected) >= cfg.share_window_frames else 1.0
+            judged = cfg.share_window_frames if e.restored else cfg.share_min_frames
+            share = sum(e.detected) / len(e.detected) if len(e.detected) >= judged else 1.0
             e.state = next_state(e.state, measured, e.hits, e.age, e.misses, e.coast_s, outside, cfg, e.undetected_s,
                                  share)
             if e.state is TrackState.TENTATIVE and box is not None and claim is not None:
@@ -253,6 +255,7 @@ class Tracker:
                 old = claim(box)
                 if old is not None:
                     e.id, e.state, e.hits = int(old), TrackState.CONFIRMED, max(e.hits, cfg.confirm_hits)
+                    e.restored = True
             if e.probation and cfg.restore_probation_s and e.undetected_s > cfg.restore_probation_s + 1e-9:
                 e.state = TrackState.REMOVED
             if e.state is TrackState.REMOVED:
@@ -285,7 +288,7 @@ class Tracker:
             raise ValueError(f"Tracker: ID {track_id} is live; a lost target cannot be restored over it")
         cfg = self.config
         e = _Entry(track_id, BoxFilter(np.asarray(xywh_px, float), cfg.kalman), TrackState.CONFIRMED,
-                   hits=cfg.confirm_hits, searched=searched, probation=searched)
+                   hits=cfg.confirm_hits, searched=searched, probation=searched, restored=True)
         e.measured = tuple(float(v) for v in np.asarray(xywh_px, float).reshape(4))
         return e
 
