@@ -15,6 +15,9 @@ companion runs it). Scored, with the definitions written into the report:
   the fastest-pan pairs (:data:`FAST_PAN_SHARE` of pairs with the largest true image motion);
   a pair without an estimate counts as the identity (what the pipeline then assumes) and the
   failure rate is reported beside it;
+* **lower frame rates**: the same clip at 1/s of its frame rate (every s-th frame, s in
+  :data:`FRAME_STEPS`, through fresh pipelines: pans s times as fast per pair), scored on its
+  fastest-pan pairs: where LK's own reach ends and the prior's seed is what converges;
 * **ms/frame** per stage: CPU time of the pipeline's thread (``time.thread_time``) with
   ``cv2.setNumThreads(1)``, so the figure is the work done, not other load on the machine;
   rendering is not included.
@@ -55,6 +58,7 @@ from bench.datasets import (
     require_vivid,
 )
 from bench.report import BENCHMARKS_MD, provenance, write_section
+from tracking.config import MotionConfig
 from tracking.geometry import apply_homography, iou_matrix
 from tracking.motion import HomographyPrior
 from tracking.pipeline import Pipeline
@@ -200,6 +204,8 @@ def homography_error_px(
 
 FAST_PAN_SHARE = 0.05
 """Share of frame pairs, those with the largest true image motion, scored as the fastest pans."""
+FRAME_STEPS = (2, 4, 6)
+"""Lower-frame-rate runs: every s-th frame, so each pair's pan is s times the clip's."""
 REAL_SKIP_FRAMES = 5
 """Real sequences are scored from this frame on: persistency needs a few frames to confirm."""
 VIVID_SIZE = (640, 480)
@@ -265,6 +271,23 @@ class _Timing:
 
 
 @dataclass(frozen=True, slots=True)
+class LowerRateResult:
+    """Homography error of the fastest pans of one scenario run at 1/``step`` of its frame rate."""
+
+    step: int
+    n_pairs: int
+    fast_motion_px: float
+    h_err_fast_px: float
+    h_err_fast_prior_px: float
+    fail_rate_fast: float
+    fail_rate_fast_prior: float
+
+    def as_dict(self) -> dict[str, float | int | None]:
+        d = {k: getattr(self, k) for k in self.__slots__ if k != "step"}
+        return {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in d.items()}
+
+
+@dataclass(frozen=True, slots=True)
 class SimResult:
     """One simulated scenario; ``*_prior`` fields are from the run with the telemetry prior."""
 
@@ -280,6 +303,7 @@ class SimResult:
     h_fail_rate: float
     h_fail_rate_prior: float
     timing: _Timing
+    steps: tuple[LowerRateResult, ...] = ()
 
     def as_dict(self) -> dict[str, float | int | str | None]:
         d: dict[str, float | int | str | None] = {
@@ -304,7 +328,9 @@ class SimResult:
             "ms_detect": self.timing.detect_ms[0],
             "ms_detect_p95": self.timing.detect_ms[1],
         }
-        return {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in d.items()}
+        d = {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in d.items()}
+        d["frame_steps"] = {str(r.step): r.as_dict() for r in self.steps}
+        return d
 
 
 @dataclass(frozen=True, slots=True)
@@ -362,9 +388,13 @@ def run_scenario(name: str, seed: int = 0, max_frames: int | None = None, progre
     counts, counts_prior = MatchCounts(), MatchCounts()
     err, err_prior, motion, fail, fail_prior = [], [], [], [], []
     timings: list[dict[str, float]] = []
+    images: list[np.ndarray] = []  # grey (what the pipeline uses), for the lower-frame-rate runs
+    t_ns: list[int] = []
     tick = progress(f"bench.detect: {name}", sc.n_frames)
     for k in range(sc.n_frames):
         f = sim.render(k)
+        images.append(cv2.cvtColor(f.image_bgr, cv2.COLOR_BGR2GRAY))
+        t_ns.append(f.t_ns)
         frame = Frame(k, f.t_ns, f.image_bgr)
         prior = HomographyPrior(homography_prior(sim.k, r_bc, tel[k - 1], tel[k]), confident=True) if k else None
         a, b = plain.step(frame), helped.step(frame, prior)
@@ -389,10 +419,40 @@ def run_scenario(name: str, seed: int = 0, max_frames: int | None = None, progre
         a = a if m is None else a[m]
         return float(np.mean(a)) if len(a) else float("nan")
 
+    steps = tuple(_lower_rate(sim, images, t_ns, tel, r_bc, s) for s in FRAME_STEPS if s < sc.n_frames)
     return SimResult(
         name, sc.n_frames, counts, counts_prior, mean(err), mean(err_prior), mean(err, fast), mean(err_prior, fast),
-        mean(motion, fast), mean(fail), mean(fail_prior), _Timing.of(timings),
+        mean(motion, fast), mean(fail), mean(fail_prior), _Timing.of(timings), steps,
     )
+
+
+def _lower_rate(sim, images: Sequence[np.ndarray], t_ns: Sequence[int], tel, r_bc: np.ndarray, step: int) -> LowerRateResult:
+    """Every ``step``-th frame through two fresh pipelines (vision only, with the telemetry prior
+    between the frames kept); the homography error over the fastest-pan pairs. Learning is off:
+    it does not touch the motion estimate."""
+    from tracking.pipeline import PipelineConfig
+    from tracking.prior import homography_prior
+
+    cfg = PipelineConfig(learning=None)
+    plain, helped = Pipeline(cfg), Pipeline(cfg)
+    size = (images[0].shape[1], images[0].shape[0])
+    err, err_prior, motion, fail, fail_prior = [], [], [], [], []
+    kept = range(0, len(images), step)
+    for i, k in enumerate(kept):
+        frame = Frame(i, t_ns[k], images[k])
+        prior = HomographyPrior(homography_prior(sim.k, r_bc, tel[k - step], tel[k]), confident=True) if i else None
+        a, b = plain.step(frame), helped.step(frame, prior)
+        if i:
+            h_true = sim.true_frame_homography(k - step, k)
+            ha, hb = a.motion.H if a.motion else None, b.motion.H if b.motion else None
+            err.append(homography_error_px(ha, h_true, size))
+            err_prior.append(homography_error_px(hb, h_true, size))
+            motion.append(homography_error_px(None, h_true, size))
+            fail.append(ha is None)
+            fail_prior.append(hb is None)
+    fast = fast_pan_mask(np.array(motion))
+    pick = lambda v: float(np.mean(np.asarray(v, float)[fast])) if len(v) else float("nan")  # noqa: E731
+    return LowerRateResult(step, len(motion), pick(motion), pick(err), pick(err_prior), pick(fail), pick(fail_prior))
 
 
 def _vivid_frames(path: Path) -> tuple[Iterator[np.ndarray], float]:
@@ -505,6 +565,11 @@ def _targets(sims: Sequence[SimResult], reals: Sequence[RealResult]) -> list[str
             lines.append(f"- pan-convoy: the prior at least halves the fastest-pan homography error: "
                          f"**{'met' if ok else 'not met'}** (vision {_f(r.h_err_fast_px, 3)} px, with the prior "
                          f"{_f(r.h_err_fast_prior_px, 3)} px: ×{_f(ratio)})")
+            for s in r.steps:
+                ratio = s.h_err_fast_prior_px / s.h_err_fast_px if s.h_err_fast_px > 0 else float("nan")
+                lines.append(f"  - at 1/{s.step} of the frame rate (fastest pans {_f(s.fast_motion_px, 1)} px/pair): "
+                             f"{'halved' if ratio <= 1 / TARGET_PRIOR_GAIN else 'not halved'} (vision "
+                             f"{_f(s.h_err_fast_px, 3)} px, with the prior {_f(s.h_err_fast_prior_px, 3)} px: ×{_f(ratio)})")
     for r in reals:
         if r.name == "egtest01":
             ok = r.coverage >= TARGET_COVERAGE
@@ -568,6 +633,26 @@ def render_markdown(sims: Sequence[SimResult], reals: Sequence[RealResult], skip
         out.append("")
         counts = ", ".join(f"{r.name} {r.counts.tp}/{r.counts.fp}/{r.counts.fn}/{r.counts.ignored}" for r in sims)
         out += [f"True positives / false positives / misses / ignored (vision only): {counts}.", ""]
+        if any(r.steps for r in sims):
+            m = MotionConfig()
+            out += [
+                "**Lower frame rates**: each clip again at 1/s of its frame rate (every s-th frame, through",
+                "fresh pipelines with the same two inputs: vision only, and the telemetry prior between the",
+                f"frames kept), so each pair's pan is s times the clip's; the {FAST_PAN_SHARE:.0%} fastest-pan pairs scored",
+                f"as above. Vision alone seeds LK ({m.lk_win_px} px window, {m.lk_max_level + 1} pyramid levels) with the last",
+                "pair's homography, the prior run with where telemetry says the ground went: past LK's reach",
+                "only a seed close to the truth converges.",
+                "",
+                "| scenario | frame step | pairs | fastest pans: motion px/pair | fastest pans: H err px, vision / prior | "
+                "fastest pans: no estimate, vision / prior |",
+                "|---|---|---|---|---|---|",
+            ]
+            for r in sims:
+                for s in r.steps:
+                    out.append(f"| {r.name} | {s.step} | {s.n_pairs} | {_f(s.fast_motion_px, 1)} | "
+                               f"{_f(s.h_err_fast_px, 3)} / {_f(s.h_err_fast_prior_px, 3)} | "
+                               f"{_pct(s.fail_rate_fast)} / {_pct(s.fail_rate_fast_prior)} |")
+            out.append("")
     if reals:
         out += [
             "| sequence | frames | size | target coverage | other detections / frame | no estimate | motion ms | "

@@ -111,6 +111,13 @@ def test_cli_json_on_a_short_run() -> None:
     for key in ("h_err_px", "h_err_prior_px", "h_err_fast_px", "h_err_fast_prior_px"):
         assert 0 <= r[key] < 1.0, key  # the motion is estimated to well under a pixel here
     assert 0 <= r["h_fail_rate"] <= 1 and 0 <= r["h_fail_rate_prior"] <= 1
+    # The lower-frame-rate runs: every s-th of the 40 frames, so 39 // s pairs, each s times the pan.
+    steps = r["frame_steps"]
+    assert list(steps) == ["2", "4", "6"] and [v["n_pairs"] for v in steps.values()] == [19, 9, 6]
+    motion = [v["fast_motion_px"] for v in steps.values()]
+    assert motion == sorted(motion) and motion[0] > 0
+    for v in steps.values():
+        assert 0 <= v["h_err_fast_px"] < 1.0 and 0 <= v["h_err_fast_prior_px"] < 1.0  # slow here: both converge
     assert 0 < r["ms_motion"] <= r["ms_per_frame"] < 200
 
 
