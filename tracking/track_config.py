@@ -109,12 +109,14 @@ class TrackerConfig:
     # between its rare detections (orbit). 0 disables.
     min_detected_share: float = 0.15
     share_window_frames: int = 50
-    # A younger track is judged over the frames it has once it has this many: a phantom on
-    # lane marks ends sooner (orbit: 50 -> 20 frames, full-system MOTA +0.08-0.11, seeds 0
-    # and 1). A restored track (a lost target claimed or re-found by a scan) waits for the
+    # A younger track is judged over the frames it has once it has this many. Fewer ends
+    # lane-mark phantoms sooner (orbit, 20 frames: full-system MOTA +0.08-0.11 on seeds 0 and
+    # 1), but a real target detected in bursts goes with them: egtest01's car is detected for
+    # 3 frames, then not for 19, and at 20 it was dropped (recall: full 1.00 -> 0.01, MTD 0.73 -> 0.01).
+    # A restored track (a lost target claimed or re-found by a scan) always waits for the
     # whole window: it restarts its history as it re-enters the view, rarely detected at
-    # first, and judged early it would be dropped with its model (out-of-view IDF1 0.79 -> 0.49).
-    share_min_frames: int = 20
+    # first (out-of-view, 20 frames without this exemption: IDF1 0.79 -> 0.49).
+    share_min_frames: int = 50
     # A lost target the full-frame scan restored is on probation until a motion detection
     # measures it: if none does within this time, the restoration was a chance match and the
     # track is removed back to the lost targets (where it had been, model kept), not dropped.
