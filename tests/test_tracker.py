@@ -241,8 +241,8 @@ def test_bad_dt_is_refused() -> None:
     (TrackerConfig, "exit_margin_px", -1.0, ">= 0"),
     (TrackerConfig, "restore_probation_s", -0.1, ">= 0 (0 disables)"),
     (TrackerConfig, "travel_alpha", 0.0, "in (0, 1]"),
-    (TrackerConfig, "share_min_frames", 51, "in [1, share_window_frames=50]"),
-    (TrackerConfig, "share_min_frames", 0, "in [1, share_window_frames=50]"),
+    (TrackerConfig, "share_min_frames", 51, "None or an int in [1, share_window_frames=50]"),
+    (TrackerConfig, "share_min_frames", 0, "None or an int in [1, share_window_frames=50]"),
     (AssociationConfig, "overlap_th", 1.0, "in (0, 1)"),
     (AssociationConfig, "split_resize_max_area_ratio", 0.5, "a number >= 1 (inf: no limit)"),
 ])

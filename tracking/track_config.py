@@ -115,8 +115,9 @@ class TrackerConfig:
     # 3 frames, then not for 19, and at 20 it was dropped (recall: full 1.00 -> 0.01, MTD 0.73 -> 0.01).
     # A restored track (a lost target claimed or re-found by a scan) always waits for the
     # whole window: it restarts its history as it re-enters the view, rarely detected at
-    # first (out-of-view, 20 frames without this exemption: IDF1 0.79 -> 0.49).
-    share_min_frames: int = 50
+    # first (out-of-view, 20 frames without this exemption: IDF1 0.79 -> 0.49). None: the
+    # whole window, for every track.
+    share_min_frames: int | None = None
     # A lost target the full-frame scan restored is on probation until a motion detection
     # measures it: if none does within this time, the restoration was a chance match and the
     # track is removed back to the lost targets (where it had been, model kept), not dropped.
@@ -153,9 +154,9 @@ class TrackerConfig:
                  "a finite number >= 0 (0 disables)")
         _require(self, "share_window_frames", isinstance(self.share_window_frames, int) and self.share_window_frames >= 1,
                  "an int >= 1")
-        _require(self, "share_min_frames", isinstance(self.share_min_frames, int)
-                 and 1 <= self.share_min_frames <= self.share_window_frames,
-                 f"an int in [1, share_window_frames={self.share_window_frames}]")
+        _require(self, "share_min_frames", self.share_min_frames is None or (
+                 isinstance(self.share_min_frames, int) and 1 <= self.share_min_frames <= self.share_window_frames),
+                 f"None or an int in [1, share_window_frames={self.share_window_frames}]")
         _require(self, "max_coast_frames", isinstance(self.max_coast_frames, int)
                  and self.max_coast_frames >= 1, "an int >= 1")
         _require(self, "duplicate_containment", _finite(self.duplicate_containment) and self.duplicate_containment > 0,

@@ -245,7 +245,7 @@ class Tracker:
             e.undetected_s = 0.0 if detected else e.undetected_s + float(dt_s)
             e.probation = e.probation and not detected
             e.detected = (e.detected + (detected,))[-cfg.share_window_frames:]
-            judged = cfg.share_window_frames if e.restored else cfg.share_min_frames
+            judged = cfg.share_window_frames if e.restored or cfg.share_min_frames is None else cfg.share_min_frames
             share = sum(e.detected) / len(e.detected) if len(e.detected) >= judged else 1.0
             e.state = next_state(e.state, measured, e.hits, e.age, e.misses, e.coast_s, outside, cfg, e.undetected_s,
                                  share)
