@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from tracking.association import TrackAction
-from tracking.geometry import iou_matrix
+from tracking.geometry import iou_matrix, shift_to_contain
 from tracking.track_config import AssociationConfig, TrackerConfig
 from tracking.tracker import Track, Tracker, TrackState, next_state
 from tracking.types import Detections
@@ -148,6 +148,31 @@ def test_split_keeps_the_track_and_spawns_nothing() -> None:
     assert a.hits == 2  # a fragment is not an Object hit
 
 
+def test_shift_to_contain_moves_a_box_as_little_as_it_must() -> None:
+    box = np.array([100.0, 100, 40, 20])
+    np.testing.assert_allclose(shift_to_contain(box, (110, 105, 8, 8)), box)  # a part inside: stays
+    np.testing.assert_allclose(shift_to_contain(box, (95, 115, 8, 8)), (95, 103, 40, 20))  # juts out left, below
+    np.testing.assert_allclose(shift_to_contain(box, (130, 90, 60, 50)), (130, 100, 40, 20))  # a larger blob: inside it
+    np.testing.assert_allclose(shift_to_contain(box, (300, 100, 8, 8)), (268, 100, 40, 20))  # far off: just reaches it
+
+
+@pytest.mark.parametrize("contain", [True, False])
+def test_a_fragment_with_no_search_moves_the_track_only_as_far_as_it_must(contain: bool) -> None:
+    # The car's two ends came out as two blobs (Split): both lie inside the track's box, so
+    # with containment its centre stays at (120, 110); corrected to the better fragment's
+    # centre it is pulled to that end.
+    trk = Tracker(TrackerConfig(contain_fragments=contain))
+    for _ in range(3):
+        trk.update(dets((100, 100, 40, 20)), None, DT, SIZE)
+    (a,) = trk.update(dets((100, 104, 12, 12), (128, 104, 12, 12)), None, DT, SIZE)
+    assert a.action is TrackAction.SPLIT and a.xywh_px[2:] == pytest.approx((40, 20))
+    cx = a.xywh_px[0] + a.xywh_px[2] / 2
+    if contain:
+        assert cx == pytest.approx(120.0, abs=0.01)
+    else:
+        assert abs(cx - 120.0) > 3.0
+
+
 def test_search_seam_feeds_coasting_tracks() -> None:
     calls: list[Track] = []
 
@@ -241,6 +266,7 @@ def test_bad_dt_is_refused() -> None:
     (TrackerConfig, "exit_margin_px", -1.0, ">= 0"),
     (TrackerConfig, "restore_probation_s", -0.1, ">= 0 (0 disables)"),
     (TrackerConfig, "travel_alpha", 0.0, "in (0, 1]"),
+    (TrackerConfig, "contain_fragments", 1, "a bool"),
     (TrackerConfig, "share_min_frames", 51, "None or an int in [1, share_window_frames=50]"),
     (TrackerConfig, "share_min_frames", 0, "None or an int in [1, share_window_frames=50]"),
     (AssociationConfig, "overlap_th", 1.0, "in (0, 1)"),

@@ -30,6 +30,7 @@ __all__ = [
     "iou_matrix",
     "overlap_ratios",
     "clip_xyxy",
+    "shift_to_contain",
     "rot_x",
     "rot_y",
     "rot_z",
@@ -109,6 +110,17 @@ def overlap_ratios(det_xywh: np.ndarray, trk_xywh: np.ndarray) -> tuple[np.ndarr
         r_d = np.where(area_d > 0, inter / np.where(area_d > 0, area_d, 1.0), 0.0)
         r_t = np.where(area_t > 0, inter / np.where(area_t > 0, area_t, 1.0), 0.0)
     return np.clip(r_d, 0.0, 1.0), np.clip(r_t, 0.0, 1.0)
+
+
+def shift_to_contain(box_xywh: np.ndarray, part_xywh: np.ndarray) -> np.ndarray:
+    """``box_xywh`` moved as little as it must, its size kept, to hold ``part_xywh`` (per axis
+    where the part is the smaller) or to lie within it (where the part is the larger): where
+    a target of that size can be, given that this part of it, or a blob around it, was seen."""
+    b = np.asarray(box_xywh, float).reshape(4)
+    p = np.asarray(part_xywh, float).reshape(4)
+    lo_gap, hi_gap = p[:2] - b[:2], (p[:2] + p[2:]) - (b[:2] + b[2:])
+    shift = np.clip(0.0, np.minimum(lo_gap, hi_gap), np.maximum(lo_gap, hi_gap))
+    return np.concatenate([b[:2] + shift, b[2:]])
 
 
 def clip_xyxy(xyxy: np.ndarray, width: int, height: int) -> np.ndarray:

@@ -134,6 +134,12 @@ class TrackerConfig:
     # follows turns sooner. Out-of-view, seed 1: a returning car's carried position 6.2 -> 0.7
     # box lengths off after 3.5 s unseen, against the filter's velocity.
     travel_alpha: float = 0.1
+    # A fragment the track falls back on (a Split's best part, or a near blob far smaller or
+    # larger than it, with no search result) moves the track only as far as its box must go to
+    # hold the fragment (or to lie within the larger blob), size kept; off, the track's centre
+    # is corrected to the fragment's. egtest01, MTD: a 7x10 px part of the 39x26 px car pulled
+    # the track off it for 5 frames (recall 0.73 -> 1.00 with it on, mean IoU 0.59 -> 0.63).
+    contain_fragments: bool = True
     # Two confirmed tracks whose overlap covers this share of the smaller box are one target:
     # the one a detection measured (else the older) stays, the other is dropped (not lost).
     # Lower merges neighbours in a tight convoy; > 1 disables (the paper has no such rule).
@@ -161,6 +167,7 @@ class TrackerConfig:
                  and self.max_coast_frames >= 1, "an int >= 1")
         _require(self, "duplicate_containment", _finite(self.duplicate_containment) and self.duplicate_containment > 0,
                  "a finite number > 0 (> 1 disables)")
+        _require(self, "contain_fragments", isinstance(self.contain_fragments, bool), "a bool")
         _require(self, "travel_alpha", _finite(self.travel_alpha) and 0 < self.travel_alpha <= 1, "in (0, 1]")
         _require(self, "exit_margin_px", _finite(self.exit_margin_px) and self.exit_margin_px >= 0,
                  "a finite number >= 0")

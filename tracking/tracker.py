@@ -22,7 +22,7 @@ from typing import Callable, Iterator
 import numpy as np
 
 from tracking.association import TrackAction, associate
-from tracking.geometry import intersection_area
+from tracking.geometry import intersection_area, shift_to_contain
 from tracking.kalman import BoxFilter, homography_jacobian
 from tracking.track_config import TrackerConfig
 from tracking.types import Detections
@@ -225,7 +225,12 @@ class Tracker:
                 found = search(e.view(win))
                 if found is not None:
                     box, e.searched = np.asarray(found, float).reshape(4), True
-            if box is not None:
+            fragment = box is not None and not e.searched and (e.action is TrackAction.SPLIT or (
+                e.action is TrackAction.NEAR and _unlike(box, e.filt.xywh_px, cfg.association.resize_max_area_ratio)))
+            if fragment and cfg.contain_fragments:
+                # No search confirmed it: only part of the target (or a blob around it) was seen.
+                e.filt.correct(shift_to_contain(e.filt.xywh_px, box), update_size=False)
+            elif box is not None:
                 e.filt.correct(box, update_size=e.searched or e.action is not TrackAction.SPLIT)
             e.measured = None if box is None else tuple(float(v) for v in box)
             measured = box is not None
