@@ -41,7 +41,7 @@ import shlex
 import sys
 import time
 from collections.abc import Callable, Iterator, Sequence
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import cv2
@@ -370,6 +370,36 @@ def _no_progress(label: str, total: int) -> Callable[[int], None]:
     return lambda done: None
 
 
+@dataclass(slots=True)
+class _PairScores:
+    """Per frame pair: the homography errors of the vision-only and the prior-helped estimates,
+    the true motion, and which pairs had no estimate."""
+
+    err: list[float] = field(default_factory=list)
+    err_prior: list[float] = field(default_factory=list)
+    motion: list[float] = field(default_factory=list)
+    fail: list[bool] = field(default_factory=list)
+    fail_prior: list[bool] = field(default_factory=list)
+
+    def add(self, plain, helped, h_true: np.ndarray, size: tuple[int, int]) -> None:
+        """``plain`` / ``helped``: the two pipelines' step results for the same pair."""
+        ha = plain.motion.H if plain.motion else None
+        hb = helped.motion.H if helped.motion else None
+        self.err.append(homography_error_px(ha, h_true, size))
+        self.err_prior.append(homography_error_px(hb, h_true, size))
+        self.motion.append(homography_error_px(None, h_true, size))
+        self.fail.append(ha is None)
+        self.fail_prior.append(hb is None)
+
+    def fast(self) -> np.ndarray:
+        return fast_pan_mask(np.array(self.motion))
+
+    def mean(self, key: str, mask: np.ndarray | None = None) -> float:
+        a = np.asarray(getattr(self, key), float)
+        a = a if mask is None else a[mask]
+        return float(np.mean(a)) if len(a) else float("nan")
+
+
 def run_scenario(name: str, seed: int = 0, max_frames: int | None = None, progress: ProgressFactory = _no_progress) -> SimResult:
     """Render ``name`` once and score both pipelines on it (see the module docstring)."""
     from sitl import scenarios
@@ -386,7 +416,7 @@ def run_scenario(name: str, seed: int = 0, max_frames: int | None = None, progre
     size = (sc.width_px, sc.height_px)
     plain, helped = Pipeline(clock=time.thread_time), Pipeline(clock=time.thread_time)
     counts, counts_prior = MatchCounts(), MatchCounts()
-    err, err_prior, motion, fail, fail_prior = [], [], [], [], []
+    pairs = _PairScores()
     timings: list[dict[str, float]] = []
     images: list[np.ndarray] = []  # grey (what the pipeline uses), for the lower-frame-rate runs
     t_ns: list[int] = []
@@ -403,26 +433,15 @@ def run_scenario(name: str, seed: int = 0, max_frames: int | None = None, progre
         counts = counts + match_frame(a.detections.xywh_px, t.xywh_px, elig)
         counts_prior = counts_prior + match_frame(b.detections.xywh_px, t.xywh_px, elig)
         if k:
-            h_true = sim.true_frame_homography(k - 1, k)
-            ha, hb = a.motion.H if a.motion else None, b.motion.H if b.motion else None
-            err.append(homography_error_px(ha, h_true, size))
-            err_prior.append(homography_error_px(hb, h_true, size))
-            motion.append(homography_error_px(None, h_true, size))
-            fail.append(ha is None)
-            fail_prior.append(hb is None)
+            pairs.add(a, b, sim.true_frame_homography(k - 1, k), size)
             timings.append(a.timings_ms)
         tick(k + 1)
-    fast = fast_pan_mask(np.array(motion))
-
-    def mean(v: list[float], m: np.ndarray | None = None) -> float:
-        a = np.asarray(v, float)
-        a = a if m is None else a[m]
-        return float(np.mean(a)) if len(a) else float("nan")
-
+    fast = pairs.fast()
     steps = tuple(_lower_rate(sim, images, t_ns, tel, r_bc, s) for s in FRAME_STEPS if s < sc.n_frames)
     return SimResult(
-        name, sc.n_frames, counts, counts_prior, mean(err), mean(err_prior), mean(err, fast), mean(err_prior, fast),
-        mean(motion, fast), mean(fail), mean(fail_prior), _Timing.of(timings), steps,
+        name, sc.n_frames, counts, counts_prior, pairs.mean("err"), pairs.mean("err_prior"),
+        pairs.mean("err", fast), pairs.mean("err_prior", fast), pairs.mean("motion", fast), pairs.mean("fail"),
+        pairs.mean("fail_prior"), _Timing.of(timings), steps,
     )
 
 
@@ -436,23 +455,16 @@ def _lower_rate(sim, images: Sequence[np.ndarray], t_ns: Sequence[int], tel, r_b
     cfg = PipelineConfig(learning=None)
     plain, helped = Pipeline(cfg), Pipeline(cfg)
     size = (images[0].shape[1], images[0].shape[0])
-    err, err_prior, motion, fail, fail_prior = [], [], [], [], []
-    kept = range(0, len(images), step)
-    for i, k in enumerate(kept):
+    pairs = _PairScores()
+    for i, k in enumerate(range(0, len(images), step)):
         frame = Frame(i, t_ns[k], images[k])
         prior = HomographyPrior(homography_prior(sim.k, r_bc, tel[k - step], tel[k]), confident=True) if i else None
         a, b = plain.step(frame), helped.step(frame, prior)
         if i:
-            h_true = sim.true_frame_homography(k - step, k)
-            ha, hb = a.motion.H if a.motion else None, b.motion.H if b.motion else None
-            err.append(homography_error_px(ha, h_true, size))
-            err_prior.append(homography_error_px(hb, h_true, size))
-            motion.append(homography_error_px(None, h_true, size))
-            fail.append(ha is None)
-            fail_prior.append(hb is None)
-    fast = fast_pan_mask(np.array(motion))
-    pick = lambda v: float(np.mean(np.asarray(v, float)[fast])) if len(v) else float("nan")  # noqa: E731
-    return LowerRateResult(step, len(motion), pick(motion), pick(err), pick(err_prior), pick(fail), pick(fail_prior))
+            pairs.add(a, b, sim.true_frame_homography(k - step, k), size)
+    fast = pairs.fast()
+    return LowerRateResult(step, len(pairs.motion), *(pairs.mean(key, fast) for key in (
+        "motion", "err", "err_prior", "fail", "fail_prior")))
 
 
 def _vivid_frames(path: Path) -> tuple[Iterator[np.ndarray], float]:
