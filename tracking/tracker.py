@@ -219,15 +219,13 @@ class Tracker:
             # be a part of the target or a neighbour: the search (the cascade knows the target's
             # look) goes first and the detection is the fallback. An Object, a lone resized blob
             # or a near detection of the track's size is taken as the target's own.
-            if (box is None or e.action is TrackAction.SPLIT or (e.action is TrackAction.NEAR and _unlike(
-                    box, e.filt.xywh_px, cfg.association.resize_max_area_ratio))) and search is not None \
-                    and e.state is not TrackState.TENTATIVE:
+            part = box is not None and (e.action is TrackAction.SPLIT or (e.action is TrackAction.NEAR and _unlike(
+                box, e.filt.xywh_px, cfg.association.resize_max_area_ratio)))
+            if (box is None or part) and search is not None and e.state is not TrackState.TENTATIVE:
                 found = search(e.view(win))
                 if found is not None:
                     box, e.searched = np.asarray(found, float).reshape(4), True
-            fragment = box is not None and not e.searched and (e.action is TrackAction.SPLIT or (
-                e.action is TrackAction.NEAR and _unlike(box, e.filt.xywh_px, cfg.association.resize_max_area_ratio)))
-            if fragment and cfg.contain_fragments:
+            if part and not e.searched and cfg.contain_fragments:
                 # No search confirmed it: only part of the target (or a blob around it) was seen.
                 e.filt.correct(shift_to_contain(e.filt.xywh_px, box), update_size=False)
             elif box is not None:
