@@ -173,6 +173,23 @@ def test_a_fragment_with_no_search_moves_the_track_only_as_far_as_it_must(contai
         assert abs(cx - 120.0) > 3.0
 
 
+@pytest.mark.parametrize("contain", [True, False])
+def test_a_small_near_blob_pulls_the_track_only_to_reach_it_and_keeps_its_size(contain: bool) -> None:
+    # egtest01's case: the only blob is a small part of the car, just past the track's lower
+    # edge (no overlap: a Near match, far smaller than the track).
+    trk = Tracker(TrackerConfig(contain_fragments=contain))
+    for _ in range(3):
+        trk.update(dets((100, 100, 40, 20)), None, DT, SIZE)
+    (a,) = trk.update(dets((104, 121, 6, 8)), None, DT, SIZE)
+    assert a.action is TrackAction.NEAR
+    cy = a.xywh_px[1] + a.xywh_px[3] / 2
+    if contain:
+        assert a.xywh_px[2:] == pytest.approx((40, 20))
+        assert 110.0 < cy <= 119.0 + 1e-6  # the box at most moves down until it holds the blob
+    else:
+        assert a.xywh_px[2] < 40.0  # the fragment's size leaks into the track's
+
+
 def test_search_seam_feeds_coasting_tracks() -> None:
     calls: list[Track] = []
 
