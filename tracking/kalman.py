@@ -148,10 +148,16 @@ class BoxFilter:
     def velocity_px_s(self) -> np.ndarray:
         return self.kf.x[2:].copy()
 
-    def carry(self, h: np.ndarray | None) -> None:
-        """Move into the next image's coordinates (None: no motion estimate, stay put)."""
-        self.wh_px = carry_size(self.wh_px, h, self.kf.x[:2])
+    def carry(self, h: np.ndarray | None) -> np.ndarray | None:
+        """Move into the next image's coordinates (None: no motion estimate, stay put). Returns
+        ``h``'s 2x2 derivative at the old centroid (None without ``h``): what carries any other
+        image velocity of this target the same way."""
+        if h is None:
+            return None
+        j = homography_jacobian(h, self.kf.x[:2])
+        self.wh_px = self.wh_px * np.linalg.norm(j, axis=0)  # carry_size, with this derivative
         self.kf.x, self.kf.P = carry_state(self.kf.x, self.kf.P, h)
+        return j
 
     def predict(self, dt_s: float) -> None:
         self.kf.predict(F=transition(dt_s), Q=process_noise(dt_s, self.config))

@@ -23,7 +23,7 @@ import numpy as np
 
 from tracking.association import TrackAction, associate
 from tracking.geometry import intersection_area, shift_to_contain
-from tracking.kalman import BoxFilter, homography_jacobian
+from tracking.kalman import BoxFilter
 from tracking.track_config import TrackerConfig
 from tracking.types import Detections
 
@@ -203,9 +203,9 @@ class Tracker:
             raise ValueError(f"Tracker.update: dt_s must be a finite number >= 0, got {dt_s!r}")
         cfg, win = self.config, self.config.window_frames
         for e in self._entries:
-            if e.travel_v is not None and h_prev_to_cur is not None:
-                e.travel_v = homography_jacobian(h_prev_to_cur, e.filt.kf.x[:2]) @ e.travel_v
-            e.filt.carry(h_prev_to_cur)
+            j = e.filt.carry(h_prev_to_cur)
+            if e.travel_v is not None and j is not None:
+                e.travel_v = j @ e.travel_v
             e.filt.predict(dt_s)
         det = np.asarray(detections.xywh_px, float).reshape(-1, 4)
         boxes = np.array([e.filt.xywh_px for e in self._entries]).reshape(-1, 4)
