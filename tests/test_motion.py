@@ -154,6 +154,36 @@ def test_planted_movers_are_outliers_and_become_boxes(seed: int) -> None:
     assert np.all(best >= 0.3) and best.mean() >= 0.55
 
 
+def _flicker(rng: np.random.Generator, f1: np.ndarray, box: tuple[int, int, int, int]) -> None:
+    """New texture in ``box`` of the second frame: nothing there can be tracked, any flow found is false."""
+    x, y, w, h = box
+    f1[y : y + h, x : x + w] = texture(rng)[y : y + h, x : x + w]
+
+
+@pytest.mark.parametrize("seed", [20, 21])
+def test_only_tracks_that_could_be_outliers_need_the_backward_check(seed: int) -> None:
+    """By default only the tracks that could be outliers are checked forward-backward: the same
+    homography and outliers as checking all, and the false tracks in a changed region still go."""
+    rng = np.random.default_rng(seed)
+    h_true = homography(*rng.uniform(-5, 5, 2), rot_deg=0.4)
+    f0, f1, boxes = scene(rng, h_true, random_patches(rng, 4, (22, 22)))
+    flicker = (260, 380, 120, 60)
+    _flicker(rng, f1, flicker)
+    full = estimate_motion(f0, f1, MotionConfig(fb_check_all=True))
+    some = estimate_motion(f0, f1, CFG)
+    assert full.ok and some.ok
+    assert mean_displacement_px(some.H, full.H, SIZE) < 0.05
+    assert mean_displacement_px(some.H, h_true, SIZE) < 0.1
+    key = lambda m: {tuple(p) for p in np.round(m.points_prev_px[m.outlier_mask], 3)}  # noqa: E731
+    assert key(some) == key(full)
+    for b in boxes:
+        assert np.count_nonzero(some.outlier_mask & inside(some.points_cur_px, b)) >= 3
+    # The changed region's tracks are false: the check removes most, without it they are outliers.
+    in_flicker = lambda m: np.count_nonzero(m.outlier_mask & inside(m.points_prev_px, flicker, 0.0))  # noqa: E731
+    unchecked = in_flicker(estimate_motion(f0, f1, MotionConfig(fb_max_px=1e9)))
+    assert unchecked >= max(3 * in_flicker(some), 10)
+
+
 def test_small_vehicles_get_enough_outliers() -> None:
     """10x20 px cars at 640x480: the bucketing must leave DBSCAN (min 2 points) something."""
     hit = total = 0

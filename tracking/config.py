@@ -62,6 +62,12 @@ class MotionConfig:
     lk_max_iter: int = 10
     # Forward-backward bound: tighter rejects more bad tracks, but also real ones on blur.
     fb_max_px: float = 1.0
+    # Check every track forward-backward. Off (default), LMedS is fitted on the forward tracks
+    # and only those that could then be outliers (residual over k_sigma*min_sigma_px) are checked:
+    # a bad track that fits the background is harmless, LMedS shrugs off the ~1% of bad ones,
+    # and it spares most of the backward pass. A seeded pass that loses most corners brings
+    # the full check back, of it and of a plain pass.
+    fb_check_all: bool = False
     # Fewest corners to try at all: lower works on bland scenes, but LMedS gets unreliable.
     min_features: int = 20
     # Fewest surviving tracks (and LMedS inliers) for an estimate: as min_features.

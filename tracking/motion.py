@@ -152,6 +152,78 @@ def detect_corners(grey: np.ndarray, config: MotionConfig) -> np.ndarray:
     return _select_corners(grey, config)[0]
 
 
+def _lk_kwargs(config: MotionConfig, seeded: bool) -> dict:
+    # A seed already holds the large motion: LK only has to absorb its error.
+    level = min(config.lk_max_level, config.lk_seeded_max_level) if seeded else config.lk_max_level
+    return dict(
+        winSize=(config.lk_win_px, config.lk_win_px),
+        maxLevel=level,
+        criteria=(cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, config.lk_max_iter, 0.03),
+        flags=cv2.OPTFLOW_USE_INITIAL_FLOW,
+    )
+
+
+@dataclass(slots=True)
+class _Flow:
+    """One LK pass over every corner, its forward-backward check done on a subset so far.
+
+    ``ok``: tracked forward and, where ``checked``, back to within ``fb_max_px`` of its start.
+    """
+
+    grey_prev: np.ndarray
+    grey_cur: np.ndarray
+    pts_prev_px: np.ndarray
+    pts_cur_px: np.ndarray
+    seed_px: np.ndarray
+    ok: np.ndarray
+    checked: np.ndarray
+    config: MotionConfig
+    seeded: bool
+
+    @classmethod
+    def forward(
+        cls, grey_prev: np.ndarray, grey_cur: np.ndarray, pts_prev_px: np.ndarray, config: MotionConfig,
+        guess_cur_px: np.ndarray | None = None,
+    ) -> _Flow:
+        p0 = pts_prev_px.reshape(-1, 1, 2)
+        seed = p0.copy() if guess_cur_px is None else guess_cur_px.reshape(-1, 1, 2).astype(np.float32)
+        p1, st, _ = cv2.calcOpticalFlowPyrLK(grey_prev, grey_cur, p0, seed, **_lk_kwargs(config, guess_cur_px is not None))
+        n = len(pts_prev_px)
+        return cls(grey_prev, grey_cur, pts_prev_px.reshape(-1, 2), p1.reshape(-1, 2), seed.reshape(-1, 2),
+                   st.ravel() == 1, np.zeros(n, bool), config, guess_cur_px is not None)
+
+    def check(self, idx: np.ndarray) -> None:
+        """Forward-backward check of the tracks ``idx`` not yet checked.
+
+        The backward pass is seeded with the forward seed's displacement reversed, so a large
+        seeded pan is checked fairly."""
+        idx = np.asarray(idx, np.intp)
+        idx = idx[self.ok[idx] & ~self.checked[idx]]
+        self.checked[idx] = True
+        if len(idx) == 0:
+            return
+        p0 = self.pts_prev_px[idx].reshape(-1, 1, 2)
+        p1 = self.pts_cur_px[idx].reshape(-1, 1, 2)
+        back = (p1 - (self.seed_px[idx].reshape(-1, 1, 2) - p0)).astype(np.float32)
+        p0b, st, _ = cv2.calcOpticalFlowPyrLK(self.grey_cur, self.grey_prev, p1, back,
+                                              **_lk_kwargs(self.config, self.seeded))
+        fb = np.linalg.norm((p0b - p0).reshape(-1, 2), axis=1)
+        self.ok[idx] = (st.ravel() == 1) & (fb < self.config.fb_max_px)
+
+    def check_all(self) -> _Flow:
+        self.check(np.arange(len(self.ok)))
+        return self
+
+    def check_suspects(self, h: np.ndarray, edge_normal: np.ndarray) -> None:
+        """Check the tracks that could be outliers of ``h``: residual (across the edge, for
+        edge-like corners) over the lowest outlier bound, ``k_sigma * min_sigma_px``."""
+        idx = np.flatnonzero(self.ok & ~self.checked)
+        if len(idx) == 0:
+            return
+        residual = _residual(h, self.pts_prev_px[idx], self.pts_cur_px[idx], edge_normal[idx])
+        self.check(idx[residual > self.config.k_sigma * self.config.min_sigma_px])
+
+
 def _track(
     grey_prev: np.ndarray,
     grey_cur: np.ndarray,
@@ -160,22 +232,8 @@ def _track(
     guess_cur_px: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """:func:`track_corners` as (survivor mask (n,), current positions (n, 2) of all points)."""
-    p0 = pts_prev_px.reshape(-1, 1, 2)
-    # A seed already holds the large motion: LK only has to absorb its error.
-    level = config.lk_max_level if guess_cur_px is None else min(config.lk_max_level, config.lk_seeded_max_level)
-    kw = dict(
-        winSize=(config.lk_win_px, config.lk_win_px),
-        maxLevel=level,
-        criteria=(cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, config.lk_max_iter, 0.03),
-        flags=cv2.OPTFLOW_USE_INITIAL_FLOW,
-    )
-    seed = p0.copy() if guess_cur_px is None else guess_cur_px.reshape(-1, 1, 2).astype(np.float32)
-    p1, st1, _ = cv2.calcOpticalFlowPyrLK(grey_prev, grey_cur, p0, seed, **kw)
-    back = (p1 - (seed - p0)).astype(np.float32)
-    p0b, st2, _ = cv2.calcOpticalFlowPyrLK(grey_cur, grey_prev, p1, back, **kw)
-    fb = np.linalg.norm((p0b - p0).reshape(-1, 2), axis=1)
-    good = (st1.ravel() == 1) & (st2.ravel() == 1) & (fb < config.fb_max_px)
-    return good, p1.reshape(-1, 2)
+    flow = _Flow.forward(grey_prev, grey_cur, pts_prev_px, config, guess_cur_px).check_all()
+    return flow.ok, flow.pts_cur_px
 
 
 def track_corners(
@@ -228,6 +286,17 @@ def _plausible(h: np.ndarray | None, image_size: tuple[int, int]) -> bool:
 _Judged = tuple[np.ndarray, float, np.ndarray]
 
 
+def _residual(h: np.ndarray, p0: np.ndarray, p1: np.ndarray, edge_normal: np.ndarray | None) -> np.ndarray:
+    """Distance of each track from where ``h`` sends its start; across the edge only where
+    ``edge_normal`` is finite (see :func:`_judge`)."""
+    r = p1 - apply_homography(h, p0)
+    residual = np.linalg.norm(r, axis=1)
+    if edge_normal is not None:
+        edge = np.isfinite(edge_normal[:, 0])
+        residual[edge] = np.abs(np.einsum("ij,ij->i", r[edge], edge_normal[edge]))
+    return residual
+
+
 def _judge(
     h: np.ndarray,
     p0: np.ndarray,
@@ -242,11 +311,7 @@ def _judge(
     ``edge_normal`` is finite the corner lies on a straight edge, along which LK may slide
     (the aperture problem): only the residual across the edge is trusted there.
     """
-    r = p1 - apply_homography(h, p0)
-    residual = np.linalg.norm(r, axis=1)
-    if edge_normal is not None:
-        edge = np.isfinite(edge_normal[:, 0])
-        residual[edge] = np.abs(np.einsum("ij,ij->i", r[edge], edge_normal[edge]))
+    residual = _residual(h, p0, p1, edge_normal)
     sigma = robust_sigma(residual if background is None else residual[background])
     if np.isnan(sigma):
         return residual, sigma, np.zeros(len(p0), bool)
@@ -283,6 +348,21 @@ def _spread_subset(n: int, cap: int) -> np.ndarray:
     return np.arange(n) if n <= cap else np.unique(np.linspace(0, n - 1, cap).round().astype(np.intp))
 
 
+def _fit(
+    p0: np.ndarray, p1: np.ndarray, edge_normal: np.ndarray, config: MotionConfig, image_size: tuple[int, int]
+) -> np.ndarray | None:
+    """LMedS homography on a spread subset of the corner-like tracks (all, if too few are),
+    normalised; None with fewer than ``min_tracked`` tracks or when implausible."""
+    if len(p0) < config.min_tracked:
+        return None
+    fit = np.flatnonzero(np.isnan(edge_normal[:, 0]))
+    if len(fit) < config.min_tracked:
+        fit = np.arange(len(p0))
+    fit = fit[_spread_subset(len(fit), config.lmeds_max_points)]
+    h, _ = cv2.findHomography(p0[fit], p1[fit], cv2.LMEDS)
+    return h / h[2, 2] if _plausible(h, image_size) else None
+
+
 def estimate_motion(
     prev_image: np.ndarray,
     cur_image: np.ndarray,
@@ -294,7 +374,8 @@ def estimate_motion(
     Corners on straight edges (see :func:`_judge`) are left out of the fit when enough others
     remain, and judged by their residual across the edge only. LMedS runs on at most
     ``lmeds_max_points`` corners spread over the image (its cost grows with the point count;
-    the median does not need them all); every corner is then judged against the fit.
+    the median does not need them all); every corner is then judged against the fit. Only the
+    tracks that fit could call outliers are checked forward-backward (see ``fb_check_all``).
 
     Never raises on content (blank, textureless, different sizes): those come back as a
     ``status`` with ``ok=False`` (or a confident prior standing in). Raises ``ValueError`` only
@@ -321,40 +402,49 @@ def estimate_motion(
     if n_feat < config.min_features:
         return fail(MotionStatus.TOO_FEW_FEATURES, n_feat, none2, none2)
 
-    if prior is None:
-        good, p1 = _track(g0, g1, pts, config)
-    else:
-        good, p1 = _track(g0, g1, pts, config, apply_homography(prior.H, pts))
-        if np.count_nonzero(good) < n_feat // 2:  # the seed lost most corners: does the image disagree?
-            good2, q1 = _track(g0, g1, pts, config)
-            if np.count_nonzero(good2) > np.count_nonzero(good):
-                good, p1, use = good2, q1, PriorUse.REJECTED
-    p0, p1, normal = pts[good], p1[good], normal[good]
-    if len(p0) < config.min_tracked:
-        return fail(MotionStatus.TOO_FEW_TRACKED, n_feat, p0, p1, normal)
+    flow = _Flow.forward(g0, g1, pts, config, None if prior is None else apply_homography(prior.H, pts))
+    if config.fb_check_all:
+        flow.check_all()
 
-    fit = np.flatnonzero(np.isnan(normal[:, 0]))
-    if len(fit) < config.min_tracked:
-        fit = np.arange(len(p0))
-    fit = fit[_spread_subset(len(fit), config.lmeds_max_points)]
-    h, _ = cv2.findHomography(p0[fit], p1[fit], cv2.LMEDS)
-    if not _plausible(h, size):
-        return fail(MotionStatus.DEGENERATE, n_feat, p0, p1, normal)
-    h = h / h[2, 2]
-    judged = _judge(h, p0, p1, config, None, normal)
+    def tracked(check_all: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        if check_all:  # a failure's points may all be judged against a prior standing in
+            flow.check_all()
+        return pts[flow.ok], flow.pts_cur_px[flow.ok], normal[flow.ok]
+
+    h = _fit(*tracked(), config, size)
+    if h is None and not config.fb_check_all:  # perhaps bad tracks spoiled it: fit the checked ones
+        h = _fit(*tracked(True), config, size)
+    if h is not None:
+        flow.check_suspects(h, normal)
+    if prior is not None and np.count_nonzero(flow.ok) < n_feat // 2:
+        # The seeded pass lost most corners: does the image disagree? Judged on every corner.
+        flow.check_all()
+        if np.count_nonzero(flow.ok) < n_feat // 2:
+            plain = _Flow.forward(g0, g1, pts, config).check_all()
+            if np.count_nonzero(plain.ok) > np.count_nonzero(flow.ok):
+                flow, use = plain, PriorUse.REJECTED
+                h = _fit(*tracked(), config, size)
+    p0, p1, nrm = tracked()
+    if len(p0) < config.min_tracked:
+        return fail(MotionStatus.TOO_FEW_TRACKED, n_feat, *tracked(True))
+    if h is None:
+        return fail(MotionStatus.DEGENERATE, n_feat, *tracked(True))
+    judged = _judge(h, p0, p1, config, None, nrm)
     if np.count_nonzero(~judged[2]) < config.min_tracked:
-        return fail(MotionStatus.TOO_FEW_INLIERS, n_feat, p0, p1, normal)
+        return fail(MotionStatus.TOO_FEW_INLIERS, n_feat, *tracked(True))
     if judged[1] > config.max_sigma_px:
-        return fail(MotionStatus.POOR_FIT, n_feat, p0, p1, normal)
+        return fail(MotionStatus.POOR_FIT, n_feat, *tracked(True))
 
     if prior is not None and prior.confident and use == PriorUse.SEEDED:
         bound = config.prior_max_disagreement_px
         if mean_displacement_px(h, prior.H, size) > bound:
-            fits_prior = np.linalg.norm(apply_homography(prior.H, p0) - p1, axis=1) <= bound
-            if np.mean(fits_prior) >= config.prior_min_support:
+            if np.mean(np.linalg.norm(apply_homography(prior.H, p0) - p1, axis=1) <= bound) >= config.prior_min_support:
                 # LMedS followed something else; sigma comes from the prior's background.
                 h, use = np.asarray(prior.H, float), PriorUse.VETOED_ESTIMATE_USED_PRIOR
-                judged = _judge(h, p0, p1, config, fits_prior, normal)
+                flow.check_suspects(h, normal)
+                p0, p1, nrm = tracked()
+                fits_prior = np.linalg.norm(apply_homography(h, p0) - p1, axis=1) <= bound
+                judged = _judge(h, p0, p1, config, fits_prior, nrm)
             else:
                 use = PriorUse.REJECTED
     return _result(h, n_feat, p0, p1, use, MotionStatus.OK, config, judged)
