@@ -11,8 +11,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from tracking.config import DetectConfig
-from tracking.detect import (CandidateSet, carry_boxes, cluster_outliers, refine_box, shadow_at, shadow_maps,
-                             update_persistence)
+from tracking.detect import (CandidateSet, carry_boxes, cluster_outliers, refine_box, refine_boxes, shadow_at,
+                             shadow_maps, update_persistence)
+from tracking.geometry import iou_matrix
 from tracking.types import Detections
 
 SIZE = (640, 480)
@@ -352,3 +353,29 @@ def test_fragment_settings_are_validated_by_name() -> None:
                        ("merge_flow_rel", -0.1), ("merge_min_contrast", float("inf"))):
         with pytest.raises(ValueError, match=f"DetectConfig.{field}"):
             DetectConfig(**{field: bad})
+
+
+
+def test_boxes_refined_together_are_refined_as_each_alone() -> None:
+    """refine_boxes packs every box's window into one canvas: no window may see another's."""
+    from sitl import scenarios
+    from sitl.render import Simulator
+
+    sim = Simulator(scenarios.build("busy", seed=0, n_frames=30))
+    f0, f1 = sim.render(20), sim.render(21)
+    g0, g1 = (cv2.cvtColor(f.image_bgr, cv2.COLOR_BGR2GRAY) for f in (f0, f1))
+    h = sim.true_frame_homography(20, 21)
+    t = f1.truth
+    keep = t.in_view & t.moving & (t.visibility > 0.9)
+    gt = t.xywh_px[keep]
+    gt = gt[(gt[:, 0] > 20) & (gt[:, 1] > 20) & (gt[:, 0] + gt[:, 2] < 620) & (gt[:, 1] + gt[:, 3] < 460)]
+    assert len(gt) >= 8
+    centre, half = gt[:, :2] + gt[:, 2:] / 2, gt[:, 2:] / 4
+    hulls = np.hstack([centre - half, centre + half])  # the middle of each vehicle, as its corners give
+    flows = np.zeros((len(hulls), 2))
+    together = refine_boxes(hulls, flows, g0, g1, h, CFG)
+    alone = np.array([refine_box(b, f, g0, g1, h, CFG) for b, f in zip(hulls, flows)])
+    np.testing.assert_array_equal(together, alone)
+    as_xywh = lambda b: np.hstack([b[:, :2], b[:, 2:] - b[:, :2]])  # noqa: E731
+    iou = lambda b: np.diag(iou_matrix(as_xywh(b), gt))  # noqa: E731
+    assert np.count_nonzero(iou(together) > iou(hulls) + 0.01) >= len(gt) // 3  # they did grow toward the vehicles

@@ -33,6 +33,7 @@ from tracking.types import Detections, MotionEstimate
 
 __all__ = [
     "refine_box",
+    "refine_boxes",
     "shadow_maps",
     "shadow_at",
     "cluster_outliers",
@@ -54,28 +55,6 @@ def _roi(xyxy_px: np.ndarray, margin_px: float, shape: tuple[int, ...]) -> tuple
     hgt, wid = shape[:2]
     return (int(max(np.floor(x0 - margin_px), 0)), int(max(np.floor(y0 - margin_px), 0)),
             int(min(np.ceil(x1 + margin_px), wid)), int(min(np.ceil(y1 + margin_px), hgt)))
-
-
-def _compare(
-    roi: tuple[int, int, int, int], grey_prev: np.ndarray, grey_cur: np.ndarray, h_prev_to_cur: np.ndarray,
-    config: DetectConfig,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """The window of this frame, the previous one warped onto it, where they differ and where
-    that difference is motion.
-
-    Changed: by more than ``refine_diff_min`` grey levels. Moving: by more still where the patch
-    is noisy, since a difference that sub-pixel misregistration of an edge explains is not
-    motion (but a shadow's edge is where it changes, so shadows are judged on ``changed``).
-    """
-    rx0, ry0, rx1, ry1 = roi
-    shift = np.array([[1.0, 0.0, -rx0], [0.0, 1.0, -ry0], [0.0, 0.0, 1.0]])
-    warped = cv2.warpPerspective(grey_prev, shift @ h_prev_to_cur, (rx1 - rx0, ry1 - ry0),
-                                 flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-    cur = grey_cur[ry0:ry1, rx0:rx1]
-    diff = cv2.absdiff(cur, warped).astype(np.float32)
-    grad = np.abs(cv2.Sobel(cur, cv2.CV_32F, 1, 0, ksize=1)) + np.abs(cv2.Sobel(cur, cv2.CV_32F, 0, 1, ksize=1))
-    moving = diff > config.refine_diff_min + 0.5 * config.refine_misreg_px * grad
-    return cur, warped, diff > config.refine_diff_min, moving
 
 
 def _shadow_window(c: np.ndarray, w: np.ndarray, m: np.ndarray, gx: np.ndarray, gy: np.ndarray,
@@ -183,18 +162,11 @@ def shadow_at(
     return _shadow_window(c, w, m, gx, gy, _in_gain(c, w, config), lambda a: a.sum(axis=(1, 2)), config)
 
 
-def _grow(
-    xyxy_px: np.ndarray, flow_px: np.ndarray, roi: tuple[int, int, int, int], moving: np.ndarray
-) -> np.ndarray:
-    """Grow a box to the ``moving`` blobs (of the window ``roi``) that touch it, then pull its
-    trailing side in by the residual flow ``flow_px`` (never inside the box itself)."""
+def _grow(xyxy_px: np.ndarray, flow_px: np.ndarray, blobs_xyxy_px: np.ndarray) -> np.ndarray:
+    """Grow a box to the moving blobs (their bounding boxes, image pixels) that touch it, then
+    pull its trailing side in by the residual flow ``flow_px`` (never inside the box itself)."""
     x0, y0, x1, y1 = (float(v) for v in xyxy_px)
-    rx0, ry0 = roi[0], roi[1]
-    n, _, stats, _ = cv2.connectedComponentsWithStats(moving.astype(np.uint8), connectivity=8)
-    if n <= 1:
-        return np.array([x0, y0, x1, y1])
-    cx0, cy0 = stats[1:, 0] + rx0, stats[1:, 1] + ry0
-    cx1, cy1 = cx0 + stats[1:, 2], cy0 + stats[1:, 3]
+    cx0, cy0, cx1, cy1 = np.asarray(blobs_xyxy_px, float).reshape(-1, 4).T
     touch = (cx0 <= x1 + 1) & (cx1 >= x0 - 1) & (cy0 <= y1 + 1) & (cy1 >= y0 - 1)
     if not touch.any():
         return np.array([x0, y0, x1, y1])
@@ -217,6 +189,81 @@ def _refine_margin(xyxy_px: np.ndarray, config: DetectConfig) -> float:
     return config.refine_margin_px + 0.5 * max(x1 - x0, y1 - y0)
 
 
+def _pack(sizes: list[tuple[int, int]], pad: int) -> tuple[list[tuple[int, int]], tuple[int, int]]:
+    """Shelf packing of (w, h) tiles, tallest first, each with ``pad`` px around it, into rows
+    about as wide as the canvas is tall: each tile's top-left and the canvas's (h, w)."""
+    area = sum((w + 2 * pad) * (h + 2 * pad) for w, h in sizes)
+    width = max([int(math.sqrt(area))] + [w + 2 * pad for w, _ in sizes])
+    at: list[tuple[int, int]] = [(0, 0)] * len(sizes)
+    x = y = shelf = 0
+    for i in sorted(range(len(sizes)), key=lambda i: -sizes[i][1]):
+        w, h = sizes[i][0] + 2 * pad, sizes[i][1] + 2 * pad
+        if x + w > width:
+            x, y, shelf = 0, y + shelf, 0
+        at[i] = (x + pad, y + pad)
+        x, shelf = x + w, max(shelf, h)
+    return at, (y + shelf, width)
+
+
+def refine_boxes(
+    xyxy_px: np.ndarray,
+    flow_px: np.ndarray,
+    grey_prev: np.ndarray,
+    grey_cur: np.ndarray,
+    h_prev_to_cur: np.ndarray,
+    config: DetectConfig,
+) -> np.ndarray:
+    """:func:`refine_box` for (m, 4) boxes and their (m, 2) flows at once: (m, 4) boxes.
+
+    Each box's window is cut out (this frame, and the previous one warped onto it) and the
+    windows are packed into one canvas, apart by more than the shadow test's reach and each
+    with a one-pixel mirrored rim (what a lone window's gradients see at its edges), so one
+    pass of the difference, shadow and blob maps over the canvas gives every window its own
+    result: a few dozen array operations a frame rather than a few dozen per box.
+    """
+    boxes = np.asarray(xyxy_px, float).reshape(-1, 4)
+    flows = np.asarray(flow_px, float).reshape(-1, 2)
+    out = boxes.copy()
+    rois = [_roi(b, _refine_margin(b, config), grey_cur.shape) for b in boxes]
+    use = [i for i, r in enumerate(rois) if r[2] - r[0] >= 3 and r[3] - r[1] >= 3]
+    if not use:
+        return out
+    pad = config.shadow_win_px // 2 + 2  # the rim, then zeros past the box filter's reach
+    sizes = [(rois[i][2] - rois[i][0], rois[i][3] - rois[i][1]) for i in use]
+    at, shape = _pack(sizes, pad)
+    cur_c = np.zeros(shape, np.uint8)
+    warped_c = np.zeros(shape, np.uint8)
+    inside = np.zeros(shape, bool)
+    tile = np.full(shape, -1, np.intp)
+    for t, (i, (ox, oy), (w, h)) in enumerate(zip(use, at, sizes)):
+        rx0, ry0 = rois[i][:2]
+        shift = np.array([[1.0, 0.0, -rx0], [0.0, 1.0, -ry0], [0.0, 0.0, 1.0]])
+        warped = cv2.warpPerspective(grey_prev, shift @ h_prev_to_cur, (w, h),
+                                     flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        rim = (1, 1, 1, 1, cv2.BORDER_REFLECT_101)
+        cur_c[oy - 1:oy + h + 1, ox - 1:ox + w + 1] = cv2.copyMakeBorder(grey_cur[ry0:ry0 + h, rx0:rx0 + w], *rim)
+        warped_c[oy - 1:oy + h + 1, ox - 1:ox + w + 1] = cv2.copyMakeBorder(warped, *rim)
+        inside[oy:oy + h, ox:ox + w] = True
+        tile[oy:oy + h, ox:ox + w] = t
+    # Changed: by more than refine_diff_min grey levels. Moving: by more still where the patch
+    # is noisy, since a difference that sub-pixel misregistration of an edge explains is not
+    # motion (but a shadow's edge is where it changes, so shadows are judged on changed).
+    diff = cv2.absdiff(cur_c, warped_c).astype(np.float32)
+    grad = np.abs(cv2.Sobel(cur_c, cv2.CV_32F, 1, 0, ksize=1)) + np.abs(cv2.Sobel(cur_c, cv2.CV_32F, 0, 1, ksize=1))
+    changed = (diff > config.refine_diff_min) & inside
+    moving = (diff > config.refine_diff_min + 0.5 * config.refine_misreg_px * grad) & inside
+    if config.shadow:
+        moving &= ~shadow_maps(cur_c, warped_c, changed, config)[1]
+    n, _, stats, _ = cv2.connectedComponentsWithStats(moving.astype(np.uint8), connectivity=8)
+    stats = stats[1:n]
+    owner = tile[stats[:, 1], stats[:, 0]]  # a blob never leaves its tile: zeros lie between
+    origin = np.array([(rois[i][0] - ox, rois[i][1] - oy) for i, (ox, oy) in zip(use, at)], float).reshape(-1, 2)
+    blobs = np.hstack([stats[:, :2] + origin[owner], stats[:, :2] + stats[:, 2:4] + origin[owner]])
+    for t, i in enumerate(use):
+        out[i] = _grow(boxes[i], flows[i], blobs[owner == t])
+    return out
+
+
 def refine_box(
     xyxy_px: np.ndarray,
     flow_px: np.ndarray,
@@ -237,65 +284,83 @@ def refine_box(
     both where it is and where it was, so the trailing side is then pulled in by the blob's
     residual flow (never inside the hull itself). Returns ``xyxy_px``.
     """
-    roi = _roi(xyxy_px, _refine_margin(xyxy_px, config), grey_cur.shape)
-    if roi[2] - roi[0] < 3 or roi[3] - roi[1] < 3:
-        return np.asarray(xyxy_px, float).copy()
-    cur, warped, changed, moving = _compare(roi, grey_prev, grey_cur, h_prev_to_cur, config)
-    if config.shadow:
-        moving = moving & ~shadow_maps(cur, warped, changed, config)[1]
-    return _grow(xyxy_px, flow_px, roi, moving)
+    return refine_boxes(np.asarray(xyxy_px, float)[None], np.asarray(flow_px, float)[None], grey_prev, grey_cur,
+                        h_prev_to_cur, config)[0]
 
 
-def _exit_distance(half_w: float, half_h: float, ux: float, uy: float) -> float:
-    """How far a ray from a box's centre along the unit vector (ux, uy) runs inside the box."""
-    return min(half_w / abs(ux) if abs(ux) > 1e-9 else math.inf, half_h / abs(uy) if abs(uy) > 1e-9 else math.inf)
+def _exit_distance(half_wh: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """How far rays from boxes' centres along unit vectors ``u`` (n, 2) run inside the boxes of
+    half sizes ``half_wh`` (n, 2)."""
+    au = np.abs(u)
+    along = au > 1e-9
+    t = np.where(along, half_wh / np.where(along, au, 1.0), np.inf)
+    return np.minimum(t[:, 0], t[:, 1])
 
 
-def _gap_is_object(grey: np.ndarray, a_xyxy: np.ndarray, b_xyxy: np.ndarray, config: DetectConfig) -> bool:
-    """Is the gap between two boxes, on the line joining their centres, unlike the ground on
-    that line beyond either box? Every gap pixel (9 in 10) must differ from the median of each
-    stretch beyond (from 3 px outside the box, as long as a third of the gap, 4-16 px) by
-    ``merge_min_contrast`` grey levels, the same way for both. The stretches beyond are what
-    the vehicle drives on; a convoy's gap is more of it. Boxes with no gap between: yes."""
-    ax0, ay0, ax1, ay1 = (float(v) for v in a_xyxy)
-    bx0, by0, bx1, by1 = (float(v) for v in b_xyxy)
-    cax, cay, cbx, cby = (ax0 + ax1) / 2, (ay0 + ay1) / 2, (bx0 + bx1) / 2, (by0 + by1) / 2
-    length = math.hypot(cbx - cax, cby - cay)
-    if length < 1.0:
-        return True
-    ux, uy = (cbx - cax) / length, (cby - cay) / length
-    ta = _exit_distance((ax1 - ax0) / 2, (ay1 - ay0) / 2, ux, uy)
-    tb = _exit_distance((bx1 - bx0) / 2, (by1 - by0) / 2, ux, uy)
+def _masked_median(v: np.ndarray, valid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per row: the upper median of the valid entries, and how many there are."""
+    count = valid.sum(axis=1)
+    ordered = np.sort(np.where(valid, v, np.inf), axis=1)
+    return ordered[np.arange(len(v)), np.minimum(count // 2, v.shape[1] - 1)], count
+
+
+_GAP_STEPS, _SIDE_STEPS = 24, 16  # most samples along the gap, and along each stretch beyond
+_LINE_OFFSETS_PX = np.array([-1.5, 0.0, 1.5])  # three lines 1.5 px apart
+
+
+def _gaps_are_object(grey: np.ndarray, a_xyxy: np.ndarray, b_xyxy: np.ndarray, config: DetectConfig) -> np.ndarray:
+    """For each pair of boxes (rows of ``a_xyxy`` and ``b_xyxy``): is the gap between them, on
+    the line joining their centres, unlike the ground on that line beyond either box? Every gap
+    pixel (9 in 10) must differ from the median of each stretch beyond (from 3 px outside the
+    box, as long as a third of the gap, 4-16 px) by ``merge_min_contrast`` grey levels, the
+    same way for both. The stretches beyond are what the vehicle drives on; a convoy's gap is
+    more of it. Boxes with no gap between: yes. All pairs in one pass: (n,) bool."""
+    a = np.asarray(a_xyxy, float).reshape(-1, 4)
+    b = np.asarray(b_xyxy, float).reshape(-1, 4)
+    ca, cb = (a[:, :2] + a[:, 2:]) / 2, (b[:, :2] + b[:, 2:]) / 2
+    d = cb - ca
+    length = np.sqrt(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1])
+    u = d / np.maximum(length, 1.0)[:, None]
+    ta = _exit_distance((a[:, 2:] - a[:, :2]) / 2, u)
+    tb = _exit_distance((b[:, 2:] - b[:, :2]) / 2, u)
     gap_len = length - ta - tb
-    if gap_len < 2.0:
-        return True
-    m = min(max(int(math.ceil(gap_len)), 3), 24)
-    k = min(max(int(gap_len / 3.0), 4), 16)
-    steps = np.concatenate([ta + 0.5 + (gap_len - 1.0) * np.arange(m) / (m - 1),  # the gap, from a's centre
-                            length + tb + 3.0 + np.arange(k),  # beyond b
-                            -(ta + 3.0 + np.arange(k))])  # beyond a
-    off = np.array([-1.5, 0.0, 1.5])
-    x = cax + steps[:, None] * ux - off * uy  # (steps, 3): three lines 1.5 px apart
-    y = cay + steps[:, None] * uy + off * ux
+    result = np.ones(len(a), bool)
+    live = np.flatnonzero((length >= 1.0) & (gap_len >= 2.0))
+    n = len(live)
+    if n == 0:
+        return result
+    ca, u, ta, tb, gap_len, length = ca[live], u[live], ta[live], tb[live], gap_len[live], length[live]
+    m = np.minimum(np.maximum(np.ceil(gap_len), 3), _GAP_STEPS)
+    k = np.minimum(np.maximum(np.floor(gap_len / 3.0), 4), _SIDE_STEPS)
+    j_gap, j_side = np.arange(_GAP_STEPS), np.arange(_SIDE_STEPS)
+    g, s1 = _GAP_STEPS, _GAP_STEPS + _SIDE_STEPS
+    steps = np.empty((n, s1 + _SIDE_STEPS))
+    steps[:, :g] = ta[:, None] + 0.5 + (gap_len - 1.0)[:, None] * j_gap / (m - 1)[:, None]  # the gap, from a's centre
+    steps[:, g:s1] = (length + tb)[:, None] + 3.0 + j_side  # beyond b
+    steps[:, s1:] = -(ta[:, None] + 3.0 + j_side)  # beyond a
+    in_step = np.empty(steps.shape, bool)
+    in_step[:, :g] = j_gap < m[:, None]
+    in_step[:, g:s1] = in_step[:, s1:] = j_side < k[:, None]
+    ux, uy = u[:, 0, None, None], u[:, 1, None, None]
+    x = ca[:, 0, None, None] + steps[:, :, None] * ux - _LINE_OFFSETS_PX * uy
+    y = ca[:, 1, None, None] + steps[:, :, None] * uy + _LINE_OFFSETS_PX * ux
     h, w = grey.shape
-    ok = (x >= 0) & (x <= w - 1) & (y >= 0) & (y <= h - 1)
+    ok = (x >= 0) & (x <= w - 1) & (y >= 0) & (y <= h - 1) & in_step[:, :, None]
     v = grey[np.rint(np.where(ok, y, 0)).astype(np.intp), np.rint(np.where(ok, x, 0)).astype(np.intp)].astype(float)
-    gap = v[:m][ok[:m]]
-    if len(gap) < 3:
-        return False
-    gap_median = float(np.sort(gap)[len(gap) // 2])
-    sign = 0.0
-    seen = False
-    for lo, hi in ((m, m + k), (m + k, m + 2 * k)):
-        ref = v[lo:hi][ok[lo:hi]]
-        if len(ref) < 3:
-            continue
-        ground = float(np.sort(ref)[len(ref) // 2])
-        side = 1.0 if gap_median >= ground else -1.0
-        if (sign and side != sign) or np.count_nonzero(side * (gap - ground) >= config.merge_min_contrast) < 0.9 * len(gap):
-            return False
-        sign, seen = side, True
-    return seen
+    v, ok = v.reshape(n, -1), ok.reshape(n, -1)  # each step's three samples side by side
+    gap, gap_ok = v[:, :3 * g], ok[:, :3 * g]
+    gap_median, n_gap = _masked_median(gap, gap_ok)
+    verdict = n_gap >= 3
+    sign = np.zeros(n)
+    for lo, hi in ((3 * g, 3 * s1), (3 * s1, v.shape[1])):
+        ground, n_ref = _masked_median(v[:, lo:hi], ok[:, lo:hi])
+        has = n_ref >= 3
+        side = np.where(gap_median >= ground, 1.0, -1.0)
+        unlike = (gap_ok & (side[:, None] * (gap - ground[:, None]) >= config.merge_min_contrast)).sum(axis=1)
+        verdict &= ~has | (((sign == 0) | (side == sign)) & (unlike >= 0.9 * n_gap))
+        sign = np.where(has, side, sign)
+    result[live] = verdict & (sign != 0)
+    return result
 
 
 def _merge_fragments(labels: np.ndarray, pts: np.ndarray, flow: np.ndarray, grey: np.ndarray,
@@ -327,6 +392,10 @@ def _merge_fragments(labels: np.ndarray, pts: np.ndarray, flow: np.ndarray, grey
     cand = alike & along & near & later & (speed[c, None] >= 0.5)  # below 0.5 px/frame: no direction to lie along
     if not cand.any():
         return labels
+    pairs = np.argwhere(cand)
+    # Judged on the boxes as they are; a pair with a box grown by an earlier join is judged again.
+    first = _gaps_are_object(grey, boxes[pairs[:, 0]], boxes[pairs[:, 1]], config)
+    grown = np.zeros(len(boxes), bool)
     parent = list(range(len(boxes)))
 
     def root(i: int) -> int:
@@ -335,17 +404,19 @@ def _merge_fragments(labels: np.ndarray, pts: np.ndarray, flow: np.ndarray, grey
             i = parent[i]
         return i
 
-    for i, j in zip(*np.nonzero(cand)):
+    for (i, j), object_first in zip(pairs, first):
         ri, rj = root(int(i)), root(int(j))
         if ri == rj or (j >= n and rj != j):  # a corner joins one cluster only
             continue
         joint = np.concatenate([np.minimum(boxes[ri, :2], boxes[rj, :2]), np.maximum(boxes[ri, 2:], boxes[rj, 2:])])
         if max(joint[2] - joint[0], joint[3] - joint[1]) > config.max_size_px:
             continue
-        if _gap_is_object(grey, boxes[ri], boxes[rj], config):
+        as_first = ri == i and rj == j and not grown[i] and not grown[j]
+        if object_first if as_first else _gaps_are_object(grey, boxes[ri], boxes[rj], config)[0]:
             keep, gone = min(ri, rj), max(ri, rj)
             parent[gone] = keep
             boxes[keep] = joint
+            grown[keep] = True
     roots = [root(k) for k in range(n)]
     new_label = {r: i for i, r in enumerate(dict.fromkeys(roots))}
     out = labels.copy()
@@ -371,7 +442,7 @@ def cluster_outliers(
     a bland vehicle's fragments are then joined (:func:`_merge_fragments`; unclustered corners
     too). Box = members' bounding box padded by
     ``pad_px``, clipped to the (w, h) image, then (given ``frames`` = (grey_prev, grey_cur,
-    H prev→cur), ``refine`` and at most ``refine_max_points`` members) grown by :func:`refine_box`; kept when it is at least
+    H prev→cur), ``refine`` and at most ``refine_max_points`` members) grown by :func:`refine_boxes`; kept when it is at least
     ``border_margin_px`` inside the border and its sides are within [min_size_px, max_size_px].
     ``score`` is the members' mean residual flow magnitude (px/frame): how clearly the blob
     moves against the background.
@@ -399,22 +470,30 @@ def cluster_outliers(
     on_shadow = np.zeros(len(pts), bool)
     if frames is not None and config.shadow:
         on_shadow[labels >= 0] = shadow_at(pts[labels >= 0], *frames, config)
-    boxes, scores, counts = [], [], []
-    for lab in range(labels.max() + 1):
+    n_clusters = labels.max() + 1
+    hulls = np.zeros((n_clusters, 4))
+    refine = np.zeros(n_clusters, bool)
+    mean_flow = np.zeros((n_clusters, 2))
+    for lab in range(n_clusters):
         member = labels == lab
         p, f = pts[member], flow[member]
         keep = ~on_shadow[member]
         if keep.any():
             p, f = p[keep], f[keep]
-        x0, y0 = np.maximum(p.min(axis=0) - config.pad_px, 0.0)
-        x1, y1 = np.minimum(p.max(axis=0) + config.pad_px, (w, h))
-        if frames is not None and config.refine and len(p) <= config.refine_max_points:
-            x0, y0, x1, y1 = refine_box(np.array([x0, y0, x1, y1]), f.mean(axis=0), *frames, config)
+        hulls[lab, :2] = np.maximum(p.min(axis=0) - config.pad_px, 0.0)
+        hulls[lab, 2:] = np.minimum(p.max(axis=0) + config.pad_px, (w, h))
+        refine[lab] = frames is not None and config.refine and len(p) <= config.refine_max_points
+        mean_flow[lab] = f.mean(axis=0)
+    if refine.any():
+        hulls[refine] = refine_boxes(hulls[refine], mean_flow[refine], *frames, config)
+    boxes, scores, counts = [], [], []
+    for lab, (x0, y0, x1, y1) in enumerate(hulls):
         bw, bh = x1 - x0, y1 - y0
         if x0 < m or y0 < m or x1 > w - m or y1 > h - m:
             continue
         if min(bw, bh) < config.min_size_px or max(bw, bh) > config.max_size_px:
             continue
+        member = labels == lab
         boxes.append((x0, y0, bw, bh))
         scores.append(speed[member].mean())
         counts.append(int(member.sum()))
