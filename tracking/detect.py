@@ -470,36 +470,30 @@ def cluster_outliers(
     on_shadow = np.zeros(len(pts), bool)
     if frames is not None and config.shadow:
         on_shadow[labels >= 0] = shadow_at(pts[labels >= 0], *frames, config)
-    n_clusters = labels.max() + 1
-    hulls = np.zeros((n_clusters, 4))
-    refine = np.zeros(n_clusters, bool)
-    mean_flow = np.zeros((n_clusters, 2))
-    for lab in range(n_clusters):
-        member = labels == lab
-        p, f = pts[member], flow[member]
-        keep = ~on_shadow[member]
-        if keep.any():
-            p, f = p[keep], f[keep]
-        hulls[lab, :2] = np.maximum(p.min(axis=0) - config.pad_px, 0.0)
-        hulls[lab, 2:] = np.minimum(p.max(axis=0) + config.pad_px, (w, h))
-        refine[lab] = frames is not None and config.refine and len(p) <= config.refine_max_points
-        mean_flow[lab] = f.mean(axis=0)
-    if refine.any():
-        hulls[refine] = refine_boxes(hulls[refine], mean_flow[refine], *frames, config)
-    boxes, scores, counts = [], [], []
-    for lab, (x0, y0, x1, y1) in enumerate(hulls):
-        bw, bh = x1 - x0, y1 - y0
-        if x0 < m or y0 < m or x1 > w - m or y1 > h - m:
-            continue
-        if min(bw, bh) < config.min_size_px or max(bw, bh) > config.max_size_px:
-            continue
-        member = labels == lab
-        boxes.append((x0, y0, bw, bh))
-        scores.append(speed[member].mean())
-        counts.append(int(member.sum()))
-    if not boxes:
+    n_clusters = int(labels.max()) + 1
+    if n_clusters == 0:
         return _empty()
-    return Detections(np.array(boxes, float), np.array(scores, float), np.array(counts, dtype=int))
+    clustered = labels >= 0
+    n_off_shadow = np.bincount(labels[clustered & ~on_shadow], minlength=n_clusters)
+    use = np.flatnonzero(clustered & (~on_shadow | (n_off_shadow[np.maximum(labels, 0)] == 0)))
+    use = use[np.argsort(labels[use], kind="stable")]  # every cluster keeps at least one corner
+    n_used = np.bincount(labels[use], minlength=n_clusters)
+    starts = np.r_[0, np.cumsum(n_used)[:-1]]
+    hulls = np.hstack([np.maximum(np.minimum.reduceat(pts[use], starts) - config.pad_px, 0.0),
+                       np.minimum(np.maximum.reduceat(pts[use], starts) + config.pad_px, (w, h))])
+    refine = (n_used <= config.refine_max_points) if frames is not None and config.refine else np.zeros(n_clusters, bool)
+    if refine.any():
+        mean_flow = np.add.reduceat(flow[use], starts) / n_used[:, None]
+        hulls[refine] = refine_boxes(hulls[refine], mean_flow[refine], *frames, config)
+    x0, y0, x1, y1 = hulls.T
+    bw, bh = x1 - x0, y1 - y0
+    kept = ((x0 >= m) & (y0 >= m) & (x1 <= w - m) & (y1 <= h - m)
+            & (np.minimum(bw, bh) >= config.min_size_px) & (np.maximum(bw, bh) <= config.max_size_px))
+    if not kept.any():
+        return _empty()
+    n_members = np.bincount(labels[clustered], minlength=n_clusters)
+    mean_speed = np.bincount(labels[clustered], weights=speed[clustered], minlength=n_clusters) / n_members
+    return Detections(np.column_stack([x0, y0, bw, bh])[kept], mean_speed[kept], n_members[kept].astype(int))
 
 
 def detect_moving(
