@@ -184,6 +184,26 @@ def test_only_tracks_that_could_be_outliers_need_the_backward_check(seed: int) -
     assert unchecked >= max(3 * in_flicker(some), 10)
 
 
+@pytest.mark.parametrize("frame", [264, 536])
+def test_a_fast_pan_with_many_bad_tracks_is_fitted_as_with_every_track_checked(frame: int) -> None:
+    """out-of-view at a quarter of its frame rate (~120 px per pair), LK seeded with the last
+    pair's motion as the pipeline does: many forward tracks are bad there, and fitting among them
+    lost these pairs (no estimate, or 1.7 px off) until such fits fall back to the full check."""
+    from sitl import scenarios
+    from sitl.render import Simulator
+
+    sim = Simulator(scenarios.build("out-of-view", seed=0))
+    g0, g1 = (cv2.cvtColor(sim.render(k).image_bgr, cv2.COLOR_BGR2GRAY) for k in (frame, frame + 4))
+    seed = HomographyPrior(sim.true_frame_homography(frame - 4, frame))
+    h_true = sim.true_frame_homography(frame, frame + 4)
+    assert mean_displacement_px(np.eye(3), h_true, SIZE) > 100.0
+    full = estimate_motion(g0, g1, MotionConfig(fb_check_all=True), seed)
+    some = estimate_motion(g0, g1, CFG, seed)
+    assert full.ok and some.ok
+    assert mean_displacement_px(some.H, h_true, SIZE) < 0.5
+    assert mean_displacement_px(some.H, full.H, SIZE) < 0.01
+
+
 def test_small_vehicles_get_enough_outliers() -> None:
     """10x20 px cars at 640x480: the bucketing must leave DBSCAN (min 2 points) something."""
     hit = total = 0

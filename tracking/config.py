@@ -65,9 +65,13 @@ class MotionConfig:
     # Check every track forward-backward. Off (default), LMedS is fitted on the forward tracks
     # and only those that could then be outliers (residual over k_sigma*min_sigma_px) are checked:
     # a bad track that fits the background is harmless, LMedS shrugs off the ~1% of bad ones,
-    # and it spares most of the backward pass. A seeded pass that loses most corners brings
-    # the full check back, of it and of a plain pass.
+    # and it spares most of the backward pass.
     fb_check_all: bool = False
+    # Share of the forward tracks that may fail that check before the fit is redone the full way
+    # (every track checked first, a seed that lost most corners tried against a plain pass):
+    # in a fast pan or blur bad tracks are many and can lead LMedS astray. Lower falls back
+    # more often (slower); higher trusts fits among more bad tracks.
+    fb_refit_share: float = 0.05
     # Fewest corners to try at all: lower works on bland scenes, but LMedS gets unreliable.
     min_features: int = 20
     # Fewest surviving tracks (and LMedS inliers) for an estimate: as min_features.
@@ -98,6 +102,7 @@ class MotionConfig:
         _require(self, "max_sigma_px", self.max_sigma_px > self.min_sigma_px,
                  f"> min_sigma_px={self.min_sigma_px}")
         _require(self, "prior_min_support", 0 < self.prior_min_support <= 1, "in (0, 1]")
+        _require(self, "fb_refit_share", 0 <= self.fb_refit_share <= 1, "in [0, 1]")
         _require(self, "min_corner_ratio", 0 <= self.min_corner_ratio < 1, "in [0, 1)")
         _require(self, "lmeds_max_points", self.lmeds_max_points >= self.min_tracked,
                  f">= min_tracked={self.min_tracked}")

@@ -28,6 +28,7 @@ A telemetry prior (image-prev → image-cur homography, e.g. from
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from enum import StrEnum
 
@@ -403,37 +404,38 @@ def estimate_motion(
         return fail(MotionStatus.TOO_FEW_FEATURES, n_feat, none2, none2)
 
     flow = _Flow.forward(g0, g1, pts, config, None if prior is None else apply_homography(prior.H, pts))
-    if config.fb_check_all:
-        flow.check_all()
 
     def tracked(check_all: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         if check_all:  # a failure's points may all be judged against a prior standing in
             flow.check_all()
         return pts[flow.ok], flow.pts_cur_px[flow.ok], normal[flow.ok]
 
-    h = _fit(*tracked(), config, size)
-    if h is None and not config.fb_check_all:  # perhaps bad tracks spoiled it: fit the checked ones
-        h = _fit(*tracked(True), config, size)
-    if h is not None:
-        flow.check_suspects(h, normal)
-    if prior is not None and np.count_nonzero(flow.ok) < n_feat // 2:
-        # The seeded pass lost most corners: does the image disagree? Judged on every corner.
+    h = None
+    if not config.fb_check_all:
+        h = _fit(*tracked(), config, size)
+        if h is not None:
+            n_forward = np.count_nonzero(flow.ok)
+            flow.check_suspects(h, normal)
+            if n_forward - np.count_nonzero(flow.ok) > config.fb_refit_share * n_forward:
+                h = None  # many bad tracks (a fast pan, blur): they may have led the fit
+    if h is None:  # every track checked before the fit
         flow.check_all()
-        if np.count_nonzero(flow.ok) < n_feat // 2:
+        if prior is not None and np.count_nonzero(flow.ok) < n_feat // 2:
+            # The seeded pass lost most corners: does the image disagree?
             plain = _Flow.forward(g0, g1, pts, config).check_all()
             if np.count_nonzero(plain.ok) > np.count_nonzero(flow.ok):
                 flow, use = plain, PriorUse.REJECTED
-                h = _fit(*tracked(), config, size)
+        h = _fit(*tracked(), config, size)
     p0, p1, nrm = tracked()
-    if len(p0) < config.min_tracked:
-        return fail(MotionStatus.TOO_FEW_TRACKED, n_feat, *tracked(True))
-    if h is None:
-        return fail(MotionStatus.DEGENERATE, n_feat, *tracked(True))
-    judged = _judge(h, p0, p1, config, None, nrm)
-    if np.count_nonzero(~judged[2]) < config.min_tracked:
-        return fail(MotionStatus.TOO_FEW_INLIERS, n_feat, *tracked(True))
-    if judged[1] > config.max_sigma_px:
-        return fail(MotionStatus.POOR_FIT, n_feat, *tracked(True))
+    judged = None if h is None else _judge(h, p0, p1, config, None, nrm)
+    status = (MotionStatus.TOO_FEW_TRACKED if len(p0) < config.min_tracked
+              else MotionStatus.DEGENERATE if judged is None
+              else MotionStatus.TOO_FEW_INLIERS if np.count_nonzero(~judged[2]) < config.min_tracked
+              else MotionStatus.POOR_FIT if judged[1] > config.max_sigma_px else MotionStatus.OK)
+    if status != MotionStatus.OK:
+        if not config.fb_check_all and not flow.checked.all():  # the full way may yet succeed
+            return estimate_motion(prev_image, cur_image, dataclasses.replace(config, fb_check_all=True), prior)
+        return fail(status, n_feat, *tracked(True))
 
     if prior is not None and prior.confident and use == PriorUse.SEEDED:
         bound = config.prior_max_disagreement_px
