@@ -233,8 +233,7 @@ def refine_boxes(
     at, shape = _pack(sizes, pad)
     cur_c = np.zeros(shape, np.uint8)
     warped_c = np.zeros(shape, np.uint8)
-    inside = np.zeros(shape, bool)
-    tile = np.full(shape, -1, np.intp)
+    tile = np.full(shape, -1, np.intp)  # which window each canvas pixel belongs to, -1 between
     for t, (i, (ox, oy), (w, h)) in enumerate(zip(use, at, sizes)):
         rx0, ry0 = rois[i][:2]
         shift = np.array([[1.0, 0.0, -rx0], [0.0, 1.0, -ry0], [0.0, 0.0, 1.0]])
@@ -243,11 +242,11 @@ def refine_boxes(
         rim = (1, 1, 1, 1, cv2.BORDER_REFLECT_101)
         cur_c[oy - 1:oy + h + 1, ox - 1:ox + w + 1] = cv2.copyMakeBorder(grey_cur[ry0:ry0 + h, rx0:rx0 + w], *rim)
         warped_c[oy - 1:oy + h + 1, ox - 1:ox + w + 1] = cv2.copyMakeBorder(warped, *rim)
-        inside[oy:oy + h, ox:ox + w] = True
         tile[oy:oy + h, ox:ox + w] = t
     # Changed: by more than refine_diff_min grey levels. Moving: by more still where the patch
     # is noisy, since a difference that sub-pixel misregistration of an edge explains is not
     # motion (but a shadow's edge is where it changes, so shadows are judged on changed).
+    inside = tile >= 0
     diff = cv2.absdiff(cur_c, warped_c).astype(np.float32)
     grad = np.abs(cv2.Sobel(cur_c, cv2.CV_32F, 1, 0, ksize=1)) + np.abs(cv2.Sobel(cur_c, cv2.CV_32F, 0, 1, ksize=1))
     changed = (diff > config.refine_diff_min) & inside
@@ -363,6 +362,17 @@ def _gaps_are_object(grey: np.ndarray, a_xyxy: np.ndarray, b_xyxy: np.ndarray, c
     return result
 
 
+def _cluster_extents(labels: np.ndarray, idx: np.ndarray, pts: np.ndarray, flow: np.ndarray,
+                     n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Per cluster 0..n-1 over its corners among ``idx`` (each cluster holding at least one):
+    the corners' lowest and highest x, y (n, 2 each), mean flow (n, 2) and count (n,)."""
+    idx = idx[np.argsort(labels[idx], kind="stable")]
+    counts = np.bincount(labels[idx], minlength=n)
+    starts = np.r_[0, np.cumsum(counts)[:-1]]
+    return (np.minimum.reduceat(pts[idx], starts), np.maximum.reduceat(pts[idx], starts),
+            np.add.reduceat(flow[idx], starts) / counts[:, None], counts)
+
+
 def _merge_fragments(labels: np.ndarray, pts: np.ndarray, flow: np.ndarray, grey: np.ndarray,
                      config: DetectConfig) -> np.ndarray:
     """Labels with the fragments of bland vehicles joined (``DetectConfig.merge_fragments``):
@@ -371,12 +381,8 @@ def _merge_fragments(labels: np.ndarray, pts: np.ndarray, flow: np.ndarray, grey
     if n == 0:
         return labels
     noise = np.flatnonzero(labels < 0)
-    member = np.argsort(labels, kind="stable")[len(noise):]  # clustered corners, by label
-    counts = np.bincount(labels[member], minlength=n)
-    starts = np.r_[0, np.cumsum(counts)[:-1]]
-    lo = np.r_[np.minimum.reduceat(pts[member], starts, axis=0), pts[noise]]
-    hi = np.r_[np.maximum.reduceat(pts[member], starts, axis=0), pts[noise]]
-    fl = np.r_[np.add.reduceat(flow[member], starts, axis=0) / counts[:, None], flow[noise]]
+    lo, hi, fl, _ = _cluster_extents(labels, np.flatnonzero(labels >= 0), pts, flow, n)
+    lo, hi, fl = np.r_[lo, pts[noise]], np.r_[hi, pts[noise]], np.r_[fl, flow[noise]]
     boxes = np.hstack([lo - config.pad_px, hi + config.pad_px])  # clusters 0..n-1, then each noise corner
     centres = (boxes[:, :2] + boxes[:, 2:]) / 2
     speed = np.linalg.norm(fl, axis=1)
@@ -476,14 +482,10 @@ def cluster_outliers(
     clustered = labels >= 0
     n_off_shadow = np.bincount(labels[clustered & ~on_shadow], minlength=n_clusters)
     use = np.flatnonzero(clustered & (~on_shadow | (n_off_shadow[np.maximum(labels, 0)] == 0)))
-    use = use[np.argsort(labels[use], kind="stable")]  # every cluster keeps at least one corner
-    n_used = np.bincount(labels[use], minlength=n_clusters)
-    starts = np.r_[0, np.cumsum(n_used)[:-1]]
-    hulls = np.hstack([np.maximum(np.minimum.reduceat(pts[use], starts) - config.pad_px, 0.0),
-                       np.minimum(np.maximum.reduceat(pts[use], starts) + config.pad_px, (w, h))])
+    lo, hi, mean_flow, n_used = _cluster_extents(labels, use, pts, flow, n_clusters)  # each cluster keeps a corner
+    hulls = np.hstack([np.maximum(lo - config.pad_px, 0.0), np.minimum(hi + config.pad_px, (w, h))])
     refine = (n_used <= config.refine_max_points) if frames is not None and config.refine else np.zeros(n_clusters, bool)
     if refine.any():
-        mean_flow = np.add.reduceat(flow[use], starts) / n_used[:, None]
         hulls[refine] = refine_boxes(hulls[refine], mean_flow[refine], *frames, config)
     x0, y0, x1, y1 = hulls.T
     bw, bh = x1 - x0, y1 - y0

@@ -28,7 +28,6 @@ A telemetry prior (image-prev → image-cur homography, e.g. from
 
 from __future__ import annotations
 
-import dataclasses
 from dataclasses import dataclass
 from enum import StrEnum
 
@@ -410,31 +409,33 @@ def estimate_motion(
             flow.check_all()
         return pts[flow.ok], flow.pts_cur_px[flow.ok], normal[flow.ok]
 
-    h = None
-    if not config.fb_check_all:
-        h = _fit(*tracked(), config, size)
-        if h is not None:
-            n_forward = np.count_nonzero(flow.ok)
-            flow.check_suspects(h, normal)
-            if n_forward - np.count_nonzero(flow.ok) > config.fb_refit_share * n_forward:
-                h = None  # many bad tracks (a fast pan, blur): they may have led the fit
-    if h is None:  # every track checked before the fit
-        flow.check_all()
-        if prior is not None and np.count_nonzero(flow.ok) < n_feat // 2:
-            # The seeded pass lost most corners: does the image disagree?
-            plain = _Flow.forward(g0, g1, pts, config).check_all()
-            if np.count_nonzero(plain.ok) > np.count_nonzero(flow.ok):
-                flow, use = plain, PriorUse.REJECTED
-        h = _fit(*tracked(), config, size)
-    p0, p1, nrm = tracked()
-    judged = None if h is None else _judge(h, p0, p1, config, None, nrm)
-    status = (MotionStatus.TOO_FEW_TRACKED if len(p0) < config.min_tracked
-              else MotionStatus.DEGENERATE if judged is None
-              else MotionStatus.TOO_FEW_INLIERS if np.count_nonzero(~judged[2]) < config.min_tracked
-              else MotionStatus.POOR_FIT if judged[1] > config.max_sigma_px else MotionStatus.OK)
+    for full in (config.fb_check_all, True):
+        h = None
+        if not full:
+            h = _fit(*tracked(), config, size)
+            if h is not None:
+                n_forward = np.count_nonzero(flow.ok)
+                flow.check_suspects(h, normal)
+                if n_forward - np.count_nonzero(flow.ok) > config.fb_refit_share * n_forward:
+                    h = None  # many bad tracks (a fast pan, blur): they may have led the fit
+        if h is None:  # every track checked before the fit
+            flow.check_all()
+            if prior is not None and np.count_nonzero(flow.ok) < n_feat // 2:
+                # The seeded pass lost most corners: does the image disagree?
+                plain = _Flow.forward(g0, g1, pts, config).check_all()
+                if np.count_nonzero(plain.ok) > np.count_nonzero(flow.ok):
+                    flow, use = plain, PriorUse.REJECTED
+            h = _fit(*tracked(), config, size)
+        p0, p1, nrm = tracked()
+        judged = None if h is None else _judge(h, p0, p1, config, None, nrm)
+        status = (MotionStatus.TOO_FEW_TRACKED if len(p0) < config.min_tracked
+                  else MotionStatus.DEGENERATE if judged is None
+                  else MotionStatus.TOO_FEW_INLIERS if np.count_nonzero(~judged[2]) < config.min_tracked
+                  else MotionStatus.POOR_FIT if judged[1] > config.max_sigma_px else MotionStatus.OK)
+        if status == MotionStatus.OK or flow.checked.all():
+            break
+        # The selective way failed: the full way, on the same forward tracks, may yet succeed.
     if status != MotionStatus.OK:
-        if not config.fb_check_all and not flow.checked.all():  # the full way may yet succeed
-            return estimate_motion(prev_image, cur_image, dataclasses.replace(config, fb_check_all=True), prior)
         return fail(status, n_feat, *tracked(True))
 
     if prior is not None and prior.confident and use == PriorUse.SEEDED:
