@@ -16,7 +16,9 @@ The target a lesson belongs to is the vehicle whose box overlaps the lesson's de
 positive labels as wrong and all its windows as truly negative; on the real sequences only the
 annotated target is known, so only lessons on it count. Learning converges when both
 eigenvalues of M = [[1 - R-, (1 - P+)/P+ R+], [(1 - P-)/P- R-, 1 - R+]] lie below 1 in
-magnitude (paper eq. 2-3). Tables go to docs/benchmarks.md (section ``bench.pn``) unless
+magnitude (paper eq. 2-3). With both recalls above 0 that happens exactly when P+ + P- > 1
+(the determinant of I - M is R+ R- (1 - (1-P+)(1-P-)/(P+ P-))): the precisions decide whether
+learning converges, the recalls only how fast. Tables go to docs/benchmarks.md (section ``bench.pn``) unless
 ``--frames`` shortens the runs.
 """
 
@@ -239,7 +241,9 @@ def main(argv: list[str] | None = None) -> int:
               "IoU >= 0.6 with the followed target's ground truth and truly negative below 0.2; P+/R+ are the P-expert's "
               "precision and recall on the classifier's (ferns') negatives, P-/R- the N-expert's on its positives. "
               "Real sequences count only lessons on the annotated target; simulated ones count every lesson (a track on "
-              "no vehicle: all its positive labels wrong). Convergence needs both |eigenvalues| of M below 1.", "", *lines]
+              "no vehicle: all its positive labels wrong). Convergence needs both |eigenvalues| of M below 1, which "
+              "(with R+, R- > 0) holds exactly when P+ + P- > 1: the experts' precisions decide it, their recalls "
+              "only set the pace.", "", *lines]
         write_section(BENCHMARKS_MD, "bench.pn", "\n".join(md))
     return 0
 

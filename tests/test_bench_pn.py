@@ -55,6 +55,16 @@ def test_eigenvalues_of_m() -> None:
     assert convergence_eigenvalues(None, 0.5, 0.5, 0.5) is None and convergence_eigenvalues(0.0, 0.5, 0.5, 0.5) is None
 
 
+def test_convergence_is_decided_by_the_precisions() -> None:
+    """With 0 < R+, R- <= 1, M's spectral radius is below 1 exactly when P+ + P- > 1 (its
+    determinant test: R+ R- (1 - (1-P+)(1-P-)/(P+ P-)) > 0): the recalls set how fast."""
+    rng = np.random.default_rng(3)
+    for p_plus, r_plus, p_minus, r_minus in rng.uniform(0.02, 1.0, size=(500, 4)):
+        if abs(p_plus + p_minus - 1) < 1e-3:
+            continue  # on the boundary the radius is 1 up to rounding
+        assert (max(convergence_eigenvalues(p_plus, r_plus, p_minus, r_minus)) < 1) == (p_plus + p_minus > 1)
+
+
 def test_a_short_run_prints_json_for_every_sequence(capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["--json", "--no-real", "--scenarios", "occlusion", "--frames", "60"]) == 0
     out = json.loads(capsys.readouterr().out)

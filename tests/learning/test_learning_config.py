@@ -21,6 +21,7 @@ def test_defaults_are_valid_and_frozen():
     (NNConfig, "form", "cosine", "'ratio' or 'distance'"),
     (NNConfig, "n_protected", 100, "max_positives=100"),
     (ExpertConfig, "n_iou", 0.7, "p_iou=0.6"),
+    (ExpertConfig, "birth_n_iou", 0.7, "p_iou=0.6"),
     (FlowConfig, "win_px", 8, "odd"),
     (LearningConfig, "min_var_frac", 1.5, "[0, 1]"),
     (LearningConfig, "max_lessons_per_frame", -1, "0 = no limit"),

@@ -149,7 +149,7 @@ class TargetModel:
     def init(cls, frame_grey: Frame, box_xywh_px: np.ndarray, rng: np.random.Generator,
              config: LearningConfig | None = None) -> "TargetModel":
         """Learn a new target from its birth box: the box and its warps are positives, the
-        variance-passing windows around it (IoU < n_iou) negatives."""
+        variance-passing windows around it (IoU < birth_n_iou) negatives."""
         cfg = config or LearningConfig()
         sc, ec = cfg.scanner, cfg.experts
         if isinstance(frame_grey, PreparedFrame):
@@ -180,7 +180,7 @@ class TargetModel:
         pos_w = near.xywh_px[p_expert(near.xywh_px, box, ec.p_iou, ec.max_positives)]
         pos_w = np.concatenate([box[None, :], pos_w]) if len(pos_w) else box[None, :]
         ow = outer_windows.xywh_px
-        far = np.flatnonzero((iou_with(ow, box) < ec.n_iou) & (window_variance(pf, ow) >= min_var))
+        far = np.flatnonzero((iou_with(ow, box) < ec.birth_n_iou) & (window_variance(pf, ow) >= min_var))
         if len(far) > cfg.ferns.n_birth_negatives:
             far = np.sort(rng.choice(far, cfg.ferns.n_birth_negatives, replace=False))
         neg_w = ow[far]

@@ -219,7 +219,19 @@ class ExpertConfig:
     # Positive windows learnt per frame (closest first): more learns faster, costs time.
     max_positives: int = 10
     # IoU with the target's box below which a fern-positive window is a negative (TLD: 0.2).
-    n_iou: float = 0.2
+    # Lower guards against the detection's own error: our detection centroids scatter ~2.5 px
+    # per axis about the truth (simulated scenarios), a fifth of a small car, so at 0.2 windows
+    # on the car's far side were taught as negatives. 0.2 -> 0.1 (bench.pn's counts, seed 0):
+    # P- egtest01 0.66 -> 0.94, busy 0.75 -> 0.96, pan-convoy 0.81 -> 0.95, truck4 0.50 -> 0.70;
+    # R- falls (egtest01 0.80 -> 0.43); largest eigenvalue of M egtest01 1.03 -> 0.97, busy
+    # 1.05 -> 0.92, truck4 1.35 -> 1.09. Tracking (full system, bench.track's clips, seeds 0 and
+    # 1) is unchanged within its run-to-run scatter: IDF1 summed over the ten runs 4.66 -> 4.69,
+    # ID switches 173 -> 174.
+    n_iou: float = 0.1
+    # The same bound for the negatives taught at birth, around the birth box: TLD's 0.2. Those
+    # windows teach the model where the target ends; at 0.1 a full-frame scan accepted windows
+    # half off the target, and at birth no later lesson can correct them.
+    birth_n_iou: float = 0.2
     # NN negatives taken from the N-expert per frame (most fern-confident first).
     max_nn_negatives: int = 5
     # Other targets taught as negatives per frame, nearest first: more tells more cars apart,
@@ -235,7 +247,8 @@ class ExpertConfig:
 
     def __post_init__(self) -> None:
         _require(self, "p_iou", _finite(self.p_iou) and 0 < self.p_iou < 1, "in (0, 1)")
-        _require(self, "n_iou", _finite(self.n_iou) and 0 <= self.n_iou < self.p_iou, f"in [0, p_iou={self.p_iou})")
+        for n in ("n_iou", "birth_n_iou"):
+            _require(self, n, _finite(getattr(self, n)) and 0 <= getattr(self, n) < self.p_iou, f"in [0, p_iou={self.p_iou})")
         _require(self, "other_max_dist", isinstance(self.other_max_dist, numbers.Real) and self.other_max_dist > 0,
                  "a number > 0 (inf: all)")
         _require(self, "other_iou", _finite(self.other_iou) and 0 <= self.other_iou < 1, "in [0, 1)")
