@@ -194,3 +194,25 @@ def test_a_lost_target_where_it_should_be_is_claimed_on_less_similarity() -> Non
     pool = _lost_car_pool(strict, np.random.default_rng(2), bg, the_car)
     pool.begin_frame(np.eye(3), 1.0)
     assert pool.claim(paste(bg, (seen, near_xy)))(box(seen, near_xy)) is None
+
+
+def test_a_blob_of_the_lost_car_and_a_neighbour_does_not_claim_it() -> None:
+    rng = np.random.default_rng(2)
+    bg = ground(rng)
+    the_car, other = car(rng), car(rng)
+    back, beside = (84, 100), (110, 118)  # it returns with a car in the next lane, touching it
+    frame = paste(bg, (the_car, back), (other, beside))
+    alone = box(the_car, back)
+    pair = np.concatenate([alone[:2], box(other, beside)[:2] + box(other, beside)[2:] - alone[:2]])
+    for bound, claims_pair in ((ReacquireConfig().claim_max_area_ratio, False), (float("inf"), True)):
+        rc = ReacquireConfig(claim_max_area_ratio=bound, claim_near_boxes=3.0, claim_near_min_similarity=0.0)
+        pool = _lost_car_pool(LearningConfig(reacquire=rc), np.random.default_rng(2), bg, the_car)
+        pool.begin_frame(np.eye(3), 0.5)
+        lt = pool.lost[1]
+        assert lt.reachable(pair, rc) and lt.distance_boxes(pair) <= rc.claim_near_boxes
+        assert pair[2] * pair[3] > 3 * alone[2] * alone[3]
+        assert (pool.claim(frame)(pair) == 1) == claims_pair
+    # The car alone is its own, at the default bound.
+    pool = _lost_car_pool(LearningConfig(), np.random.default_rng(2), bg, the_car)
+    pool.begin_frame(np.eye(3), 0.5)
+    assert pool.claim(frame)(alone) == 1

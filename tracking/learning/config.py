@@ -321,6 +321,13 @@ class ReacquireConfig:
     # unchanged; larger lets a look-alike behind claim where carried positions are off.
     claim_near_boxes: float = 2.0
     claim_near_min_similarity: float = 0.4
+    # A detection larger than this times a lost target's carried box is not that target alone
+    # (association's resize bound: a blob 2.5 times a track is two cars merged); restored on it,
+    # the target's box and reported position would be the pair's. inf: no bound. pan-convoy and
+    # occlusion, seed 0: 3 of 15 claims were on boxes beyond it (two with IoU 0.18 with their
+    # car). bench.track's clips, seeds 0 and 1: pan-convoy seed 0 ID switches 8 -> 7, the rest
+    # unchanged.
+    claim_max_area_ratio: float = 2.5
     # A full-frame hit on a window a live track already overlaps by this IoU is that track,
     # not the lost target.
     live_iou: float = 0.2
@@ -349,6 +356,8 @@ class ReacquireConfig:
                  "a finite number >= 0")
         _require(self, "claim_near_min_similarity", _finite(self.claim_near_min_similarity)
                  and 0 <= self.claim_near_min_similarity < 1, "in [0, 1)")
+        _require(self, "claim_max_area_ratio", isinstance(self.claim_max_area_ratio, numbers.Real)
+                 and self.claim_max_area_ratio >= 1, "a number >= 1 (inf: no bound)")
         _require(self, "live_iou", _finite(self.live_iou) and 0 <= self.live_iou < 1, "in [0, 1)")
         _require(self, "scan_min_similarity", _finite(self.scan_min_similarity) and 0 <= self.scan_min_similarity < 1,
                  "in [0, 1)")

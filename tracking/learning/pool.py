@@ -6,7 +6,8 @@
    prediction, else median flow) for confirmed tracks the association did not correct;
 2. ``claim(grey)`` gives it a ``ClaimFn``: before a detection gets a new ID it is compared
    with the lost targets (the nearest to where each would be now, if its box is similar
-   enough; a local cascade around it decides), so a returning target keeps its old ID;
+   enough and not a blob far larger than the target; a local cascade around it decides), so
+   a returning target keeps its old ID;
 3. ``update(grey, tracks, removed, t_ns)`` learns: a model is born when a track is first
    confirmed on a detection, every "Object" frame teaches it (P-expert: the associated
    detection; N-expert: the windows it wrongly accepts; the other live targets' boxes), and
@@ -79,6 +80,13 @@ class LostTarget:
         c = self.xywh_px[:2] + self.xywh_px[2:] / 2 + self.moved_px
         return float(np.linalg.norm((b[:2] + b[2:] / 2) - c) / size)
 
+    def outgrown(self, box_xywh_px: np.ndarray, max_area_ratio: float) -> bool:
+        """``box_xywh_px`` is more than ``max_area_ratio`` times the target's carried box: a
+        blob of it and a neighbour, whose centre and size are neither's (smaller is fine: a
+        part of it, or a carried box that was itself left oversized by a merge)."""
+        b = np.asarray(box_xywh_px, float).reshape(4)
+        return bool(b[2] * b[3] > max_area_ratio * max(float(self.xywh_px[2] * self.xywh_px[3]), 1e-9))
+
     def reachable(self, box_xywh_px: np.ndarray, config: ReacquireConfig) -> bool:
         """Could the target have moved from where it was lost to ``box_xywh_px`` by now? The
         distance counts from the nearer of its carried box and that box moved on at its last
@@ -137,7 +145,7 @@ class ModelPool:
             # Look-alikes are told apart by where they should be: the nearest plausible lost
             # target (similar enough, within reach) is tried first.
             near = sorted((lt.distance_boxes(det_xywh_px), tid) for tid, lt in self.lost.items()
-                          if lt.reachable(det_xywh_px, rc))
+                          if lt.reachable(det_xywh_px, rc) and not lt.outgrown(det_xywh_px, rc.claim_max_area_ratio))
             sims = [(self.lost[tid].model.similarity(grey, det_xywh_px), tid, d <= rc.claim_near_boxes)
                     for d, tid in near[:rc.claim_candidates]]
             sims = [(sim, tid, at) for sim, tid, at in sims
