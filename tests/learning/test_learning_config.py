@@ -30,6 +30,8 @@ def test_defaults_are_valid_and_frozen():
     (ReacquireConfig, "claim_similarity_margin", -0.1, "a number >= 0"),
     (ReacquireConfig, "claim_near_boxes", float("inf"), "a finite number >= 0"),
     (ReacquireConfig, "claim_near_min_similarity", 1.0, "in [0, 1)"),
+    (ReacquireConfig, "claim_distinct_ratio", 0.5, "a finite number >= 1"),
+    (ReacquireConfig, "claim_max_area_ratio", 0.5, "a number >= 1"),
 ])
 def test_errors_name_field_value_and_range(cls, field, value, allowed):
     with pytest.raises(ValueError) as e:

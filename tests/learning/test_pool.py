@@ -216,3 +216,20 @@ def test_a_blob_of_the_lost_car_and_a_neighbour_does_not_claim_it() -> None:
     pool = _lost_car_pool(LearningConfig(), np.random.default_rng(2), bg, the_car)
     pool.begin_frame(np.eye(3), 0.5)
     assert pool.claim(frame)(alone) == 1
+
+
+def test_look_alikes_equally_far_from_where_they_should_be_claim_nothing() -> None:
+    rng = np.random.default_rng(4)
+    bg = ground(rng)
+    one = car(rng)
+    at = (185, 83)  # about as far from where track 1 (above) and track 2 (below) were lost
+    frame, det = paste(bg, (one, at)), box(one, at)
+    pool = _two_lost_cars(LearningConfig(), bg, one, one.copy())
+    rc = ReacquireConfig()
+    d1, d2 = pool.lost[1].distance_boxes(det), pool.lost[2].distance_boxes(det)
+    assert d1 < d2 < rc.claim_distinct_ratio * d1
+    assert all(pool.lost[t].reachable(det, rc) for t in (1, 2))
+    assert pool.claim(frame)(det) is None and sorted(pool.lost) == [1, 2]
+    # With no margin for doubt the nearer one takes it.
+    pool = _two_lost_cars(LearningConfig(reacquire=ReacquireConfig(claim_distinct_ratio=1.0)), bg, one, one.copy())
+    assert pool.claim(frame)(det) == 1

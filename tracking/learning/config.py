@@ -328,6 +328,13 @@ class ReacquireConfig:
     # car). bench.track's clips, seeds 0 and 1: pan-convoy seed 0 ID switches 8 -> 7, the rest
     # unchanged.
     claim_max_area_ratio: float = 2.5
+    # The nearest of look-alike candidates (similar within the margin) claims only if the next
+    # is this many times farther from where it should be; otherwise nobody does (a new ID): a
+    # wrong claim costs two identities, the claimed one and the one whose ID it took, while the
+    # right target may still claim its own when it shows. 1: the nearest always. bench.track's
+    # clips, seeds 0 and 1: pan-convoy seed 0 ID switches 7 -> 6 (re-captures 6 -> 7 of 10; the
+    # case: two convoy cars 1.4 and 1.7 box lengths off), the rest unchanged.
+    claim_distinct_ratio: float = 1.5
     # A full-frame hit on a window a live track already overlaps by this IoU is that track,
     # not the lost target.
     live_iou: float = 0.2
@@ -356,6 +363,8 @@ class ReacquireConfig:
                  "a finite number >= 0")
         _require(self, "claim_near_min_similarity", _finite(self.claim_near_min_similarity)
                  and 0 <= self.claim_near_min_similarity < 1, "in [0, 1)")
+        _require(self, "claim_distinct_ratio", _finite(self.claim_distinct_ratio) and self.claim_distinct_ratio >= 1,
+                 "a finite number >= 1")
         _require(self, "claim_max_area_ratio", isinstance(self.claim_max_area_ratio, numbers.Real)
                  and self.claim_max_area_ratio >= 1, "a number >= 1 (inf: no bound)")
         _require(self, "live_iou", _finite(self.live_iou) and 0 <= self.live_iou < 1, "in [0, 1)")

@@ -146,19 +146,22 @@ class ModelPool:
             # target (similar enough, within reach) is tried first.
             near = sorted((lt.distance_boxes(det_xywh_px), tid) for tid, lt in self.lost.items()
                           if lt.reachable(det_xywh_px, rc) and not lt.outgrown(det_xywh_px, rc.claim_max_area_ratio))
-            sims = [(self.lost[tid].model.similarity(grey, det_xywh_px), tid, d <= rc.claim_near_boxes)
+            sims = [(self.lost[tid].model.similarity(grey, det_xywh_px), tid, d <= rc.claim_near_boxes, d)
                     for d, tid in near[:rc.claim_candidates]]
-            sims = [(sim, tid, at) for sim, tid, at in sims
+            sims = [(sim, tid, at, d) for sim, tid, at, d in sims
                     if sim >= (rc.claim_near_min_similarity if at else rc.claim_min_similarity)]
             if not sims:
                 return None
             # A clearly more similar candidate wins over a nearer one (two cars of different
             # colours returning together); among look-alikes, whose similarities differ by
             # chance, the nearest is tried first.
-            best = max(sim for sim, _, _ in sims)
-            for sim, tid, at in sims:  # nearest first
-                if sim < best - rc.claim_similarity_margin:
-                    continue
+            best = max(sim for sim, _, _, _ in sims)
+            alike = [(sim, tid, at, d) for sim, tid, at, d in sims if sim >= best - rc.claim_similarity_margin]
+            if len(alike) > 1 and alike[1][3] < rc.claim_distinct_ratio * alike[0][3]:
+                # Look-alikes both about as far from where they should be: position cannot
+                # tell which this is, and a wrong claim costs two identities, not one.
+                return None
+            for sim, tid, at, _ in alike:  # nearest first
                 if at or sim >= nn_thr or self.lost[tid].model.detect(
                         grey, np.asarray(det_xywh_px, float)).box_xywh_px is not None:
                     self._revive(tid, det_xywh_px)
