@@ -6,8 +6,9 @@
    prediction, else median flow) for confirmed tracks the association did not correct;
 2. ``claim(grey)`` gives it a ``ClaimFn``: before a detection gets a new ID it is compared
    with the lost targets (the nearest to where each would be now, if its box is similar
-   enough and not a blob far larger than the target; a local cascade around it decides), so
-   a returning target keeps its old ID;
+   enough and not a blob far larger than the target; a local cascade around it decides;
+   none where two look-alikes are about as far from it), so a returning target keeps its
+   old ID;
 3. ``update(grey, tracks, removed, t_ns)`` learns: a model is born when a track is first
    confirmed on a detection, every "Object" frame teaches it (P-expert: the associated
    detection; N-expert: the windows it wrongly accepts; the other live targets' boxes), and
