@@ -11,8 +11,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from tracking.config import DetectConfig
-from tracking.detect import (CandidateSet, carry_boxes, cluster_outliers, refine_box, refine_boxes, shadow_at,
-                             shadow_maps, update_persistence)
+from tracking.detect import (CandidateSet, carry_boxes, cluster_outliers, detect_moving, refine_box, refine_boxes,
+                             shadow_at, shadow_maps, update_persistence)
 from tracking.geometry import iou_matrix
 from tracking.types import Detections
 
@@ -215,7 +215,8 @@ def _shadow_points() -> np.ndarray:
 def test_corners_on_a_moving_shadow_are_left_out_of_the_box() -> None:
     pts = _shadow_points()
     flow = np.tile([0.0, 3.0], (len(pts), 1))
-    cfg = replace(CFG, pad_px=0.0, shadow=True)
+    # The corner hull (boxes are not fitted to the silhouette here): the block's corners only.
+    cfg = replace(CFG, pad_px=0.0, shadow=True, refine_fit_speed_px=float("inf"))
     d = cluster_outliers(pts, flow, cfg, (320, 240), (_PREV, _CUR, _H))
     assert len(d) == 1
     x, y, w, h = d.xywh_px[0]
@@ -223,6 +224,16 @@ def test_corners_on_a_moving_shadow_are_left_out_of_the_box() -> None:
     # Switched off, the box reaches the shadow's far edge as before.
     off = cluster_outliers(pts, flow, replace(cfg, shadow=False), (320, 240), (_PREV, _CUR, _H))
     assert off.xywh_px[0][0] == pytest.approx(_SHADOW_X0)
+    # Fitted to the silhouette (3 px/frame is fast enough): the shadow's pixels beside the
+    # block's edge, which the shadow test cannot see, stay in, half its 6 px strip at most;
+    # without the shadow test the whole strip is in.
+    fitted = cluster_outliers(pts, flow, replace(cfg, refine_fit_speed_px=1.5), (320, 240), (_PREV, _CUR, _H))
+    x, y, w, h = fitted.xywh_px[0]
+    assert _SHADOW_X0 + 3 <= x <= _BLOCK[0]
+    np.testing.assert_allclose([y, x + w], _BLOCK[[1, 2]], atol=1.0)
+    unseen = cluster_outliers(pts, flow, replace(cfg, refine_fit_speed_px=1.5, shadow=False), (320, 240),
+                              (_PREV, _CUR, _H))
+    assert unseen.xywh_px[0][0] == pytest.approx(_SHADOW_X0)
 
 
 def test_corners_on_the_shadow_are_flagged_as_the_shadow_map_flags_their_pixels() -> None:
@@ -379,3 +390,34 @@ def test_boxes_refined_together_are_refined_as_each_alone() -> None:
     as_xywh = lambda b: np.hstack([b[:, :2], b[:, 2:] - b[:, :2]])  # noqa: E731
     iou = lambda b: np.diag(iou_matrix(as_xywh(b), gt))  # noqa: E731
     assert np.count_nonzero(iou(together) > iou(hulls) + 0.01) >= len(gt) // 3  # they did grow toward the vehicles
+    # Fitted boxes (flows above refine_fit_speed_px) are packed the same way.
+    fast = np.tile([2.0, 0.0], (len(hulls), 1))
+    together = refine_boxes(hulls, fast, g0, g1, h, CFG)
+    alone = np.array([refine_box(b, f, g0, g1, h, CFG) for b, f in zip(hulls, fast)])
+    np.testing.assert_array_equal(together, alone)
+
+
+def test_fast_vehicles_boxes_are_fitted_to_their_silhouettes() -> None:
+    """Against the simulator's truth, from the real front end (corners, LK, LMedS, DBSCAN):
+    convoy cars moving 2.0-2.6 px/frame show their whole silhouette in the difference, and the
+    boxes fitted to it match the truth better than the padded corner hulls do."""
+    from sitl import scenarios
+    from sitl.render import Simulator
+    from tracking.config import MotionConfig
+    from tracking.motion import estimate_motion
+
+    sim = Simulator(scenarios.build("pan-convoy", seed=0, n_frames=211))
+    greys = [cv2.cvtColor(sim.render(k).image_bgr, cv2.COLOR_BGR2GRAY) for k in range(190, 211)]
+    ious: dict[str, list[float]] = {"fitted": [], "hull": []}
+    for k in range(1, len(greys)):
+        motion = estimate_motion(greys[k - 1], greys[k], MotionConfig())
+        t = sim.render(190 + k).truth
+        gt = t.xywh_px[t.in_view & t.moving & (t.visibility > 0.9)]
+        for name, cfg in (("fitted", CFG), ("hull", replace(CFG, refine_fit_speed_px=float("inf")))):
+            d = detect_moving(motion, cfg, SIZE, greys[k - 1], greys[k])
+            if len(d) and len(gt):
+                best = iou_matrix(d.xywh_px, gt).max(axis=1)
+                ious[name] += best[best >= 0.3].tolist()
+    n_fitted, n_hull = len(ious["fitted"]), len(ious["hull"])
+    assert n_hull >= 100 and n_fitted >= 0.95 * n_hull  # as many cars found
+    assert np.median(ious["fitted"]) >= np.median(ious["hull"]) + 0.05

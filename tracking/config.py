@@ -134,6 +134,16 @@ class DetectConfig:
     # Refine only blobs with at most this many corners: sparse hulls are the ones that fall
     # short of the silhouette; dense ones already cover it, and each refinement costs ~0.1 ms.
     refine_max_points: int = 4
+    # Blobs moving at least this fast (px/frame) get the box of their difference silhouette and
+    # their corners, however many corners: the hull's pad is not kept and the box may shrink.
+    # Slower ones show only edge strips in the difference, so they keep the hull (grown when
+    # sparse). Detections' median IoU with the truth, matched at >= 0.3, blobs at >= 1.5 px/frame
+    # fitted instead of kept: pan-convoy 0.54 -> 0.65, out-of-view 0.55 -> 0.71; at 0.5-1.5
+    # px/frame (busy, orbit) fitting would lose (busy 0.50 -> 0.37). Full system, seeds 0 / 1,
+    # inf -> 1.5: MOTA pan-convoy 0.41 -> 0.66 / 0.52 -> 0.73, out-of-view 0.63 -> 0.87 /
+    # 0.61 -> 0.63, orbit -0.25 -> -0.27 / -0.07 -> 0.07, occlusion 0.12 -> 0.10 / -0.03 ->
+    # 0.01, busy about unchanged; egtest01 IoU 0.64 unchanged. inf: never.
+    refine_fit_speed_px: float = 1.5
     # Search margin beyond the hull (plus half its size): larger finds bland vehicles' ends.
     refine_margin_px: float = 4.0
     # Smallest grey-level change that counts as motion: lower grows into noise and parallax.
@@ -206,7 +216,8 @@ class DetectConfig:
         _positive(self, "eps_px", "min_size_px", "confirm_hits", "max_misses", "match_dist_px")
         _require(self, "min_points", self.min_points >= 1, ">= 1")
         _require(self, "refine_max_points", self.refine_max_points >= 0, ">= 0")
-        for n in ("flow_weight", "pad_px", "border_margin_px", "refine_margin_px", "refine_diff_min", "refine_misreg_px"):
+        for n in ("flow_weight", "pad_px", "border_margin_px", "refine_margin_px", "refine_diff_min", "refine_misreg_px",
+                  "refine_fit_speed_px"):
             _require(self, n, getattr(self, n) >= 0, ">= 0")
         _require(self, "merge_fragments", isinstance(self.merge_fragments, bool), "a bool")
         for n in ("merge_max_gap_px", "merge_flow_tol_px", "merge_flow_rel", "merge_min_contrast"):

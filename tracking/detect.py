@@ -8,7 +8,9 @@ flukes of false matches and motion-estimation errors.
 On top of the paper, each measured with ``python -m bench.detect``: DBSCAN clusters position
 plus weighted residual flow, so vehicles passing each other separate; sparse corner hulls are
 grown to the motion-compensated frame difference (:func:`refine_box`), since a vehicle's few
-corners cover only part of its silhouette; the two ends of a bland vehicle (a black car, a
+corners cover only part of its silhouette, and the boxes of vehicles fast enough to show their
+whole silhouette there are fitted to it, since a padded corner hull is neither the vehicle's
+size nor centred on it; the two ends of a bland vehicle (a black car, a
 truck's box: corners only at the ends) are joined when they move alike, along that motion, with
 the vehicle's shade between them rather than the road's (:func:`_merge_fragments`); corners
 on a moving cast shadow (the ground's texture under a gain) are left out of boxes
@@ -184,6 +186,32 @@ def _grow(xyxy_px: np.ndarray, flow_px: np.ndarray, blobs_xyxy_px: np.ndarray) -
     return np.array([bx0, by0, bx1, by1])
 
 
+def _fit(xyxy_px: np.ndarray, flow_px: np.ndarray, blobs_xyxy_px: np.ndarray, core_xyxy_px: np.ndarray) -> np.ndarray:
+    """The box of the moving blobs that touch ``xyxy_px`` and of ``core_xyxy_px`` (the corners'
+    own extent: the silhouette can miss a low-contrast side, the corners cannot be off the
+    vehicle), its trailing side then pulled in by the residual flow ``flow_px`` (by at most half
+    the box). No blob touching: ``xyxy_px`` as it is."""
+    x0, y0, x1, y1 = (float(v) for v in xyxy_px)
+    cx0, cy0, cx1, cy1 = np.asarray(blobs_xyxy_px, float).reshape(-1, 4).T
+    touch = (cx0 <= x1 + 1) & (cx1 >= x0 - 1) & (cy0 <= y1 + 1) & (cy1 >= y0 - 1)
+    if not touch.any():
+        return np.array([x0, y0, x1, y1])
+    k0, k1 = np.asarray(core_xyxy_px, float)[:2], np.asarray(core_xyxy_px, float)[2:]
+    bx0, by0 = min(float(cx0[touch].min()), k0[0]), min(float(cy0[touch].min()), k0[1])
+    bx1, by1 = max(float(cx1[touch].max()), k1[0]), max(float(cy1[touch].max()), k1[1])
+    fx, fy = (float(v) for v in flow_px)
+    pull_x, pull_y = min(abs(fx), 0.5 * (bx1 - bx0)), min(abs(fy), 0.5 * (by1 - by0))
+    if fx > 0:
+        bx0 += pull_x
+    else:
+        bx1 -= pull_x
+    if fy > 0:
+        by0 += pull_y
+    else:
+        by1 -= pull_y
+    return np.array([bx0, by0, bx1, by1])
+
+
 def _refine_margin(xyxy_px: np.ndarray, config: DetectConfig) -> float:
     x0, y0, x1, y1 = (float(v) for v in xyxy_px)
     return config.refine_margin_px + 0.5 * max(x1 - x0, y1 - y0)
@@ -212,8 +240,9 @@ def refine_boxes(
     grey_cur: np.ndarray,
     h_prev_to_cur: np.ndarray,
     config: DetectConfig,
+    core_xyxy_px: np.ndarray | None = None,
 ) -> np.ndarray:
-    """:func:`refine_box` for (m, 4) boxes and their (m, 2) flows at once: (m, 4) boxes.
+    """:func:`refine_box` for (m, 4) boxes, their (m, 2) flows and (m, 4) cores at once: (m, 4) boxes.
 
     Each box's window is cut out (this frame, and the previous one warped onto it) and the
     windows are packed into one canvas, apart by more than the shadow test's reach and each
@@ -223,6 +252,7 @@ def refine_boxes(
     """
     boxes = np.asarray(xyxy_px, float).reshape(-1, 4)
     flows = np.asarray(flow_px, float).reshape(-1, 2)
+    cores = boxes if core_xyxy_px is None else np.asarray(core_xyxy_px, float).reshape(-1, 4)
     out = boxes.copy()
     rois = [_roi(b, _refine_margin(b, config), grey_cur.shape) for b in boxes]
     use = [i for i, r in enumerate(rois) if r[2] - r[0] >= 3 and r[3] - r[1] >= 3]
@@ -258,8 +288,10 @@ def refine_boxes(
     owner = tile[stats[:, 1], stats[:, 0]]  # a blob never leaves its tile: zeros lie between
     origin = np.array([(rois[i][0] - ox, rois[i][1] - oy) for i, (ox, oy) in zip(use, at)], float).reshape(-1, 2)
     blobs = np.hstack([stats[:, :2] + origin[owner], stats[:, :2] + stats[:, 2:4] + origin[owner]])
+    fit = np.hypot(flows[:, 0], flows[:, 1]) >= config.refine_fit_speed_px
     for t, i in enumerate(use):
-        out[i] = _grow(boxes[i], flows[i], blobs[owner == t])
+        out[i] = (_fit(boxes[i], flows[i], blobs[owner == t], cores[i]) if fit[i]
+                  else _grow(boxes[i], flows[i], blobs[owner == t]))
     return out
 
 
@@ -270,8 +302,9 @@ def refine_box(
     grey_cur: np.ndarray,
     h_prev_to_cur: np.ndarray,
     config: DetectConfig,
+    core_xyxy_px: np.ndarray | None = None,
 ) -> np.ndarray:
-    """Grow a corner hull to the moving silhouette seen in the motion-compensated difference.
+    """Grow or fit a corner hull to the moving silhouette seen in the motion-compensated difference.
 
     Corners sit inside a vehicle and are few on bland ones, so their hull is often a small part
     of it. Around the hull (margin ``refine_margin_px`` plus half its size) the previous frame is
@@ -279,12 +312,16 @@ def refine_box(
     threshold (``refine_diff_min`` grey levels, or more where the patch is noisy) are what moved.
     With ``shadow``, changed pixels that :func:`shadow_maps` calls a moving cast shadow are left
     out: the shadow moves with the vehicle, but is not part of it.
-    The box takes in the difference blobs that touch the hull. The difference holds the vehicle
-    both where it is and where it was, so the trailing side is then pulled in by the blob's
-    residual flow (never inside the hull itself). Returns ``xyxy_px``.
+    The difference holds the vehicle both where it is and where it was, so the trailing side is
+    pulled in by the blob's residual flow. A blob moving slower than ``refine_fit_speed_px``
+    shows only strips at its ends, so its box only grows: the hull takes in the difference blobs
+    that touch it, and the pull never goes inside the hull. A faster one shows its whole
+    silhouette, so its box is fitted: the touching blobs and ``core_xyxy_px`` (the corners'
+    own extent, default the hull), the hull's padding not kept. Returns ``xyxy_px``.
     """
+    core = None if core_xyxy_px is None else np.asarray(core_xyxy_px, float)[None]
     return refine_boxes(np.asarray(xyxy_px, float)[None], np.asarray(flow_px, float)[None], grey_prev, grey_cur,
-                        h_prev_to_cur, config)[0]
+                        h_prev_to_cur, config, core)[0]
 
 
 def _exit_distance(half_wh: np.ndarray, u: np.ndarray) -> np.ndarray:
@@ -448,7 +485,9 @@ def cluster_outliers(
     a bland vehicle's fragments are then joined (:func:`_merge_fragments`; unclustered corners
     too). Box = members' bounding box padded by
     ``pad_px``, clipped to the (w, h) image, then (given ``frames`` = (grey_prev, grey_cur,
-    H prev→cur), ``refine`` and at most ``refine_max_points`` members) grown by :func:`refine_boxes`; kept when it is at least
+    H prev→cur) and ``refine``) grown by :func:`refine_boxes` when it has at most
+    ``refine_max_points`` members, fitted when its mean residual flow is at least
+    ``refine_fit_speed_px``; kept when it is at least
     ``border_margin_px`` inside the border and its sides are within [min_size_px, max_size_px].
     ``score`` is the members' mean residual flow magnitude (px/frame): how clearly the blob
     moves against the background.
@@ -484,9 +523,10 @@ def cluster_outliers(
     use = np.flatnonzero(clustered & (~on_shadow | (n_off_shadow[np.maximum(labels, 0)] == 0)))
     lo, hi, mean_flow, n_used = _cluster_extents(labels, use, pts, flow, n_clusters)  # each cluster keeps a corner
     hulls = np.hstack([np.maximum(lo - config.pad_px, 0.0), np.minimum(hi + config.pad_px, (w, h))])
-    refine = (n_used <= config.refine_max_points) if frames is not None and config.refine else np.zeros(n_clusters, bool)
+    fast = np.hypot(mean_flow[:, 0], mean_flow[:, 1]) >= config.refine_fit_speed_px
+    refine = ((n_used <= config.refine_max_points) | fast) if frames is not None and config.refine else np.zeros(n_clusters, bool)
     if refine.any():
-        hulls[refine] = refine_boxes(hulls[refine], mean_flow[refine], *frames, config)
+        hulls[refine] = refine_boxes(hulls[refine], mean_flow[refine], *frames, config, np.hstack([lo, hi])[refine])
     x0, y0, x1, y1 = hulls.T
     bw, bh = x1 - x0, y1 - y0
     kept = ((x0 >= m) & (y0 >= m) & (x1 <= w - m) & (y1 <= h - m)
