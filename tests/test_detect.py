@@ -141,6 +141,18 @@ def test_candidate_missing_for_three_frames_is_dropped_but_two_is_bridged() -> N
     assert [c.id for c in dropped.candidates] == [state.next_id]
 
 
+def test_confirmed_blobs_keep_their_flow_and_a_coasting_box_has_none() -> None:
+    moving = Detections(np.array([BOX]), np.ones(1), np.full(1, 5), np.array([[2.0, -1.0]]))
+    state, out = run([moving] * 4)
+    np.testing.assert_array_equal(out[-1].flow_px, [[2.0, -1.0]])
+    _, out = run([Detections(np.zeros((0, 4)), np.zeros(0), np.zeros(0, dtype=int), np.zeros((0, 2)))], state=state)
+    assert len(out[0]) == 1 and np.isnan(out[0].flow_px).all()  # carried, not measured
+    _, out = run([dets(BOX)] * 4)
+    assert out[-1].flow_px is None  # nothing measured it
+    with pytest.raises(ValueError, match="Detections.flow_px"):
+        Detections(np.array([BOX]), np.ones(1), np.full(1, 5), np.zeros((2, 2)))
+
+
 def test_hits_in_a_window_with_gaps_confirm() -> None:
     _, out = run([dets(BOX), dets(BOX), NONE, dets(BOX), dets(BOX)])
     assert [len(o) for o in out] == [0, 0, 0, 0, 1]

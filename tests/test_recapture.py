@@ -47,7 +47,7 @@ def test_a_claimed_detection_is_born_confirmed_under_the_lost_id() -> None:
     trk = Tracker(TrackerConfig(), ids=itertools.count(1))
     trk.update(_dets((10, 10, 20, 10)), np.eye(3), 0.04, (640, 480))
     out = trk.update(_dets((10, 10, 20, 10), (300, 200, 20, 10)), np.eye(3), 0.04, (640, 480),
-                     claim=lambda box: 42 if box[0] > 100 else None)
+                     claim=lambda box, flow: 42 if box[0] > 100 else None)
     by_id = {t.id: t for t in out}
     assert set(by_id) == {1, 42}
     assert by_id[42].state is TrackState.CONFIRMED and by_id[42].measured_xywh_px == (300, 200, 20, 10)
@@ -123,7 +123,7 @@ def _rarely_detected_lifetime(cfg: TrackerConfig, claim_answers: list, every: in
     trk = Tracker(cfg, ids=itertools.count(1))
     box = (100, 100, 20, 10)
     search = lambda t: np.array(box, float)  # noqa: E731
-    claim = lambda d: next(answers, None)  # noqa: E731
+    claim = lambda d, flow: next(answers, None)  # noqa: E731
     for k in range(100):
         dets = _dets(box) if k < first or k % every == 0 else _dets()
         trk.update(dets, np.eye(3), 0.04, (640, 480), search=search, claim=claim)
@@ -169,7 +169,7 @@ def test_a_scan_restoration_no_detection_confirms_goes_back_to_the_lost_after_it
     assert [t.id for t in trk.tracks] == [5]
     # A claim (a detection matched to a lost target) is no probation: it starts detected.
     trk = Tracker(cfg, ids=itertools.count(1))
-    trk.update(_dets(tuple(box)), np.eye(3), 0.04, (640, 480), claim=lambda d: 7)
+    trk.update(_dets(tuple(box)), np.eye(3), 0.04, (640, 480), claim=lambda d, flow: 7)
     for _ in range(20):
         trk.update(_dets(), np.eye(3), 0.04, (640, 480), search=search)
     assert [t.id for t in trk.tracks] == [7]

@@ -48,7 +48,7 @@ __all__ = [
 
 
 def _empty() -> Detections:
-    return Detections(np.zeros((0, 4)), np.zeros(0), np.zeros(0, dtype=int))
+    return Detections(np.zeros((0, 4)), np.zeros(0), np.zeros(0, dtype=int), np.zeros((0, 2)))
 
 
 def _roi(xyxy_px: np.ndarray, margin_px: float, shape: tuple[int, ...]) -> tuple[int, int, int, int]:
@@ -535,7 +535,8 @@ def cluster_outliers(
         return _empty()
     n_members = np.bincount(labels[clustered], minlength=n_clusters)
     mean_speed = np.bincount(labels[clustered], weights=speed[clustered], minlength=n_clusters) / n_members
-    return Detections(np.column_stack([x0, y0, bw, bh])[kept], mean_speed[kept], n_members[kept].astype(int))
+    return Detections(np.column_stack([x0, y0, bw, bh])[kept], mean_speed[kept], n_members[kept].astype(int),
+                      mean_flow[kept])
 
 
 def detect_moving(
@@ -618,7 +619,8 @@ def update_persistence(
     last ``window_frames`` frames and stays confirmed until ``max_misses`` consecutive misses
     drop it. Unmatched blobs start new candidates. Returned: the blobs of confirmed candidates
     and, with ``coast``, the carried boxes of confirmed candidates missed in this frame but
-    not yet dropped (``n_points`` 0, ``score`` 0): one missed frame does not lose a target.
+    not yet dropped (``n_points`` 0, ``score`` 0, ``flow_px`` NaN): one missed frame does not
+    lose a target.
     """
     carried = carry_boxes(np.array([c.xywh_px for c in state.candidates]).reshape(-1, 4), h_prev_to_cur)
     det_xywh = np.asarray(detections.xywh_px, float).reshape(-1, 4)
@@ -652,9 +654,12 @@ def update_persistence(
     emit.sort()
     score, n_points = np.asarray(detections.score), np.asarray(detections.n_points)
     coast_xywh = np.array(coast, float).reshape(-1, 4)
+    flow = None if detections.flow_px is None else np.vstack(
+        [np.asarray(detections.flow_px, float).reshape(-1, 2)[emit], np.full((len(coast), 2), np.nan)])
     picked = Detections(
         np.vstack([det_xywh[emit], coast_xywh]),
         np.concatenate([score[emit], np.zeros(len(coast))]),
         np.concatenate([n_points[emit], np.zeros(len(coast), dtype=int)]).astype(int),
+        flow,
     )
     return CandidateSet(tuple(out), next_id), picked

@@ -70,9 +70,11 @@ class Track:
 
 # Given a predicted track the association did not correct, return a measured xywh_px box or None.
 SearchFn = Callable[[Track], np.ndarray | tuple[float, float, float, float] | None]
-# Given an unclaimed detection about to be born, return the ID of a lost target it is (to be
-# restored under that ID, confirmed) or None for a new ID. Must never return a live ID.
-ClaimFn = Callable[[np.ndarray], int | None]
+# Given an unclaimed detection about to be born (its xywh_px box, and its own motion over the
+# ground in px/frame, ``Detections.flow_px``, None or NaN where unknown), return the ID of a
+# lost target it is (to be restored under that ID, confirmed) or None for a new ID. Must never
+# return a live ID.
+ClaimFn = Callable[[np.ndarray, np.ndarray | None], int | None]
 
 
 def next_state(state: TrackState, measured: bool, hits: int, age_frames: int, misses: int,
@@ -208,6 +210,8 @@ class Tracker:
                 e.travel_v = j @ e.travel_v
             e.filt.predict(dt_s)
         det = np.asarray(detections.xywh_px, float).reshape(-1, 4)
+        det_flow = (np.full((len(det), 2), np.nan) if detections.flow_px is None
+                    else np.asarray(detections.flow_px, float).reshape(-1, 2))
         boxes = np.array([e.filt.xywh_px for e in self._entries]).reshape(-1, 4)
         assoc = associate(det, boxes, cfg.association)
 
@@ -255,7 +259,7 @@ class Tracker:
             if e.state is TrackState.TENTATIVE and box is not None and claim is not None:
                 # Not yet published: a lost target may still claim it (its first detection
                 # may have been a fragment the lost model did not recognise).
-                old = claim(box)
+                old = claim(box, det_flow[j])
                 if old is not None:
                     e.id, e.state, e.hits = int(old), TrackState.CONFIRMED, max(e.hits, cfg.confirm_hits)
                     e.restored = True
@@ -274,7 +278,7 @@ class Tracker:
 
         first = TrackState.CONFIRMED if cfg.confirm_hits <= 1 else TrackState.TENTATIVE
         for j in assoc.new_dets:
-            old = claim(det[j]) if claim is not None else None
+            old = claim(det[j], det_flow[j]) if claim is not None else None
             if old is not None:
                 live.append(self._restored(int(old), det[j], searched=False))
             else:

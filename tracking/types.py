@@ -33,11 +33,16 @@ class Detections:
     xywh_px: np.ndarray = field(default_factory=lambda: np.zeros((0, 4)))
     score: np.ndarray = field(default_factory=lambda: np.zeros(0))
     n_points: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=int))
+    # Mean residual flow of each blob's corners (px/frame): its own motion over the ground, in
+    # the image. None where nothing measured it; a NaN row for a box carried, not measured.
+    flow_px: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         n = len(self.xywh_px)
         if np.shape(self.xywh_px) != (n, 4):
             raise ValueError(f"Detections.xywh_px: expected shape (n, 4), got {np.shape(self.xywh_px)}")
+        if self.flow_px is not None and np.shape(self.flow_px) != (n, 2):
+            raise ValueError(f"Detections.flow_px: expected shape ({n}, 2) or None, got {np.shape(self.flow_px)}")
         for name in ("score", "n_points"):
             if np.shape(getattr(self, name)) != (n,):
                 raise ValueError(

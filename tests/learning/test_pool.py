@@ -233,3 +233,35 @@ def test_look_alikes_equally_far_from_where_they_should_be_claim_nothing() -> No
     # With no margin for doubt the nearer one takes it.
     pool = _two_lost_cars(LearningConfig(reacquire=ReacquireConfig(claim_distinct_ratio=1.0)), bg, one, one.copy())
     assert pool.claim(frame)(det) == 1
+
+
+def test_a_detection_moving_against_a_lost_cars_heading_does_not_claim_it() -> None:
+    """Two convoys of look-alikes passing each other: where the lost car should be, a car
+    driving the other way is another car; one driving its way, or whose motion is unknown or
+    too slow to have a direction, may be it."""
+    rng = np.random.default_rng(2)
+    bg = ground(rng)
+    the_car = car(rng)
+    back = (81, 100)  # where it would be a frame after it was lost, driving +x at 3 px/frame
+    frame, det = paste(bg, (the_car, back)), box(the_car, back)
+
+    def lost_pool() -> ModelPool:
+        pool = ModelPool(LearningConfig())
+        for k in range(6):
+            xy = (60 + 3 * k, 100)
+            t = dataclasses.replace(_track(1, box(the_car, xy)), velocity_px_s=(75.0, 0.0))  # 3 px/frame at 25 fps
+            pool.update(paste(bg, (the_car, xy)), (t,), (), k * 40_000_000)
+        pool.update(bg, (), (t,), 6 * 40_000_000)
+        pool.begin_frame(np.eye(3), 0.04)
+        return pool
+
+    for flow, claimed in (((3.0, 0.0), 1), ((-3.0, 0.0), None), ((-1.0, 3.0), None), ((1.0, 3.0), 1),
+                          (None, 1), ((np.nan, np.nan), 1), ((-0.5, 0.0), 1)):
+        pool = lost_pool()
+        f = None if flow is None else np.array(flow)
+        assert pool.claim(frame)(det, f) == claimed, flow
+    # 180 degrees allowed: never judged.
+    rc = ReacquireConfig(claim_max_heading_deg=180.0)
+    lt = lost_pool().lost[1]
+    assert not lt.heads_away(np.array([-3.0, 0.0]), 0.04, rc)
+    assert lt.heads_away(np.array([-3.0, 0.0]), 0.04, ReacquireConfig())

@@ -335,6 +335,14 @@ class ReacquireConfig:
     # clips, seeds 0 and 1: pan-convoy seed 0 ID switches 7 -> 6 (re-captures 6 -> 7 of 10; the
     # case: two convoy cars 1.4 and 1.7 box lengths off), the rest unchanged.
     claim_distinct_ratio: float = 1.5
+    # A detection moving more than this many degrees away from a lost target's last heading is
+    # not that target: two convoys of look-alikes passing each other (pan-convoy, after a yaw
+    # bump, frame 269 of seed 0: an east-bound car's lost ID claimed a west-bound car). Judged
+    # only where both the detection's residual flow and the target's last velocity are at
+    # least claim_heading_min_speed_px px/frame (below, the direction is noise: LK's error is
+    # ~0.3 px). 180: never judged.
+    claim_max_heading_deg: float = 90.0
+    claim_heading_min_speed_px: float = 1.0
     # A full-frame hit on a window a live track already overlaps by this IoU is that track,
     # not the lost target.
     live_iou: float = 0.2
@@ -367,6 +375,10 @@ class ReacquireConfig:
                  "a finite number >= 1")
         _require(self, "claim_max_area_ratio", isinstance(self.claim_max_area_ratio, numbers.Real)
                  and self.claim_max_area_ratio >= 1, "a number >= 1 (inf: no bound)")
+        _require(self, "claim_max_heading_deg", _finite(self.claim_max_heading_deg)
+                 and 0 <= self.claim_max_heading_deg <= 180, "in [0, 180]")
+        _require(self, "claim_heading_min_speed_px", _finite(self.claim_heading_min_speed_px)
+                 and self.claim_heading_min_speed_px >= 0, "a finite number >= 0")
         _require(self, "live_iou", _finite(self.live_iou) and 0 <= self.live_iou < 1, "in [0, 1)")
         _require(self, "scan_min_similarity", _finite(self.scan_min_similarity) and 0 <= self.scan_min_similarity < 1,
                  "in [0, 1)")

@@ -6,7 +6,8 @@
    prediction, else median flow) for confirmed tracks the association did not correct;
 2. ``claim(grey)`` gives it a ``ClaimFn``: before a detection gets a new ID it is compared
    with the lost targets (the nearest to where each would be now, if its box is similar
-   enough and not a blob far larger than the target; a local cascade around it decides;
+   enough, not a blob far larger than the target and not moving against the target's last
+   heading; a local cascade around it decides;
    none where two look-alikes are about as far from it), so a returning target keeps its
    old ID;
 3. ``update(grey, tracks, removed, t_ns)`` learns: a model is born when a track is first
@@ -88,6 +89,20 @@ class LostTarget:
         b = np.asarray(box_xywh_px, float).reshape(4)
         return bool(b[2] * b[3] > max_area_ratio * max(float(self.xywh_px[2] * self.xywh_px[3]), 1e-9))
 
+    def heads_away(self, flow_px: np.ndarray | None, dt_s: float, config: ReacquireConfig) -> bool:
+        """Does a detection with residual flow ``flow_px`` (px/frame) move more than
+        ``claim_max_heading_deg`` away from the target's last heading? Then it is another car
+        (two convoys passing each other). Only judged where both move at least
+        ``claim_heading_min_speed_px`` px/frame: below, the direction is noise."""
+        if flow_px is None or dt_s <= 0:
+            return False
+        f = np.asarray(flow_px, float).reshape(2)
+        v = self.velocity_px_s * dt_s
+        nf, nv = float(np.hypot(*f)), float(np.hypot(*v))
+        if not (np.isfinite(nf) and np.isfinite(nv)) or min(nf, nv) < config.claim_heading_min_speed_px:
+            return False
+        return bool(f @ v < np.cos(np.radians(config.claim_max_heading_deg)) * nf * nv)
+
     def reachable(self, box_xywh_px: np.ndarray, config: ReacquireConfig) -> bool:
         """Could the target have moved from where it was lost to ``box_xywh_px`` by now? The
         distance counts from the nearer of its carried box and that box moved on at its last
@@ -109,6 +124,7 @@ class ModelPool:
         self.lost: dict[int, LostTarget] = {}  # insertion order = order lost
         self._scan_cursor = 0
         self._frame = 0  # update() calls, the clock of ``_learnt_at``
+        self._dt_s = 0.0  # this frame's time step (begin_frame): detections' flows are per frame
         self._learnt_at: dict[int, int] = {}  # track ID -> frame of its last lesson (or birth)
         self.revived: list[int] = []  # IDs restored this frame (claims and scans), see begin_frame
         # Scan restorations no detection has confirmed yet: their lost state, still carried, to go
@@ -119,6 +135,7 @@ class ModelPool:
         """Call before the frame's tracker update: carries the lost targets' last boxes into
         this frame; ``revived`` then collects this frame's restorations."""
         self.revived = []
+        self._dt_s = float(dt_s)
         for lt in (*self.lost.values(), *self._probation.values()):
             lt.carry(h_prev_to_cur, dt_s)
 
@@ -140,13 +157,14 @@ class ModelPool:
     def claim(self, grey: np.ndarray) -> ClaimFn:
         rc, nn_thr = self.config.reacquire, self.config.nn.threshold
 
-        def claim(det_xywh_px: np.ndarray) -> int | None:
+        def claim(det_xywh_px: np.ndarray, det_flow_px: np.ndarray | None = None) -> int | None:
             if not self.lost or rc.claim_candidates == 0:
                 return None
             # Look-alikes are told apart by where they should be: the nearest plausible lost
-            # target (similar enough, within reach) is tried first.
+            # target (similar enough, within reach, heading the detection's way) is tried first.
             near = sorted((lt.distance_boxes(det_xywh_px), tid) for tid, lt in self.lost.items()
-                          if lt.reachable(det_xywh_px, rc) and not lt.outgrown(det_xywh_px, rc.claim_max_area_ratio))
+                          if lt.reachable(det_xywh_px, rc) and not lt.outgrown(det_xywh_px, rc.claim_max_area_ratio)
+                          and not lt.heads_away(det_flow_px, self._dt_s, rc))
             sims = [(self.lost[tid].model.similarity(grey, det_xywh_px), tid, d <= rc.claim_near_boxes, d)
                     for d, tid in near[:rc.claim_candidates]]
             sims = [(sim, tid, at, d) for sim, tid, at, d in sims
