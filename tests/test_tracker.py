@@ -115,6 +115,27 @@ def test_travel_velocity_is_carried_into_the_new_image() -> None:
     assert t.travel_velocity_px_s == pytest.approx((180.0, 0.0), abs=10.0)
 
 
+def test_a_detection_driving_the_other_way_does_not_measure_the_track() -> None:
+    """A look-alike of the next lane, driving the other way, passes through a track whose car
+    the detector missed that frame: it must not pull the track (a hand-over, the ID then goes
+    with it). One driving the track's way, or with no known motion, measures it."""
+    def drive(flow: tuple[float, float] | None, cfg: TrackerConfig = TrackerConfig()) -> Track:
+        trk = Tracker(cfg)
+        for k in range(12):
+            (t,) = trk.update(Detections(np.array([[100.0 + 3 * k, 200, 20, 10]]), np.ones(1), np.full(1, 5),
+                                         np.array([[3.0, 0.0]])), shift(0, 0), DT, SIZE)
+        assert t.travel_velocity_px_s == pytest.approx((90.0, 0.0), abs=5.0)  # 3 px/frame
+        other = np.array([[136.0 + 6, 204, 20, 10]])  # overlapping the prediction, 6 px ahead of it
+        (t,) = trk.update(Detections(other, np.ones(1), np.full(1, 5),
+                                     None if flow is None else np.array([flow])), shift(0, 0), DT, SIZE)
+        return t
+    against = drive((-3.0, 0.0))
+    assert against.measured_xywh_px is None and against.xywh_px[0] == pytest.approx(136.0, abs=1.0)  # coasts on
+    for flow in ((3.0, 0.0), None, (-0.5, 0.0)):  # its way, unknown, too slow to have a direction
+        assert drive(flow).measured_xywh_px == pytest.approx((142.0, 204, 20, 10)), flow
+    assert drive((-3.0, 0.0), TrackerConfig(max_heading_deg=180.0)).measured_xywh_px is not None
+
+
 def test_ids_are_never_reused_and_come_from_the_injected_counter() -> None:
     trk = Tracker(TrackerConfig(), ids=itertools.count(100))
     box = (300, 300, 20, 20)
@@ -283,6 +304,8 @@ def test_bad_dt_is_refused() -> None:
     (TrackerConfig, "exit_margin_px", -1.0, ">= 0"),
     (TrackerConfig, "restore_probation_s", -0.1, ">= 0 (0 disables)"),
     (TrackerConfig, "travel_alpha", 0.0, "in (0, 1]"),
+    (TrackerConfig, "max_heading_deg", -1.0, "in [0, 180]"),
+    (TrackerConfig, "heading_min_speed_px", float("inf"), "a finite number >= 0"),
     (TrackerConfig, "contain_fragments", 1, "a bool"),
     (TrackerConfig, "share_min_frames", 51, "None or an int in [1, share_window_frames=50]"),
     (TrackerConfig, "share_min_frames", 0, "None or an int in [1, share_window_frames=50]"),
@@ -292,3 +315,16 @@ def test_bad_dt_is_refused() -> None:
 def test_config_errors_name_the_field(cls: type, field: str, value: float, allowed: str) -> None:
     with pytest.raises(ValueError, match=rf"{cls.__name__}\.{field} must be .*{re.escape(allowed)}, got"):
         cls(**{field: value})
+
+
+def test_moves_against_judges_only_known_motions_with_a_direction() -> None:
+    from tracking.geometry import moves_against
+
+    east = np.array([3.0, 0.0])
+    assert moves_against(east, -east, 90.0, 1.0)
+    assert moves_against(east, np.array([-1.0, 3.0]), 90.0, 1.0)  # 108 degrees apart
+    assert not moves_against(east, np.array([1.0, 3.0]), 90.0, 1.0)  # 72 degrees apart
+    assert moves_against(east, np.array([1.0, 3.0]), 45.0, 1.0)
+    assert not moves_against(east, -east, 180.0, 1.0)
+    for unknown in (None, np.array([np.nan, np.nan]), np.array([-0.5, 0.0])):
+        assert not moves_against(east, unknown, 90.0, 1.0) and not moves_against(unknown, east, 90.0, 1.0)

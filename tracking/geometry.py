@@ -17,12 +17,14 @@ all share them, so they live here, in the pure core):
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 
 __all__ = [
     "CameraPose",
+    "moves_against",
     "xywh_to_xyxy",
     "xyxy_to_xywh",
     "box_area",
@@ -285,3 +287,16 @@ def ned_from_geodetic(
         * np.cos(np.radians(lat0_deg))
     )
     return north, east
+
+
+def moves_against(a_px: np.ndarray | None, b_px: np.ndarray | None, max_angle_deg: float, min_speed_px: float) -> bool:
+    """Do two image motions (px per frame) point more than ``max_angle_deg`` apart? Judged only
+    when both are known (finite) and at least ``min_speed_px`` long: below that, a direction is
+    noise (LK's error is ~0.3 px). What tells a look-alike driving the other way from a car."""
+    if a_px is None or b_px is None:
+        return False
+    a, b = np.asarray(a_px, float).reshape(2), np.asarray(b_px, float).reshape(2)
+    na, nb = float(np.hypot(a[0], a[1])), float(np.hypot(b[0], b[1]))
+    if not (math.isfinite(na) and math.isfinite(nb)) or min(na, nb) < min_speed_px:
+        return False
+    return bool(a @ b < math.cos(math.radians(max_angle_deg)) * na * nb)

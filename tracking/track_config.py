@@ -134,6 +134,16 @@ class TrackerConfig:
     # follows turns sooner. Out-of-view, seed 1: a returning car's carried position 6.2 -> 0.7
     # box lengths off after 3.5 s unseen, against the filter's velocity.
     travel_alpha: float = 0.1
+    # A detection moving more than this many degrees away from a track's travel velocity (both
+    # at least heading_min_speed_px px/frame) does not measure it: a look-alike driving the
+    # other way through it (convoys passing); the track searches or coasts instead. Tentative
+    # tracks have no travel velocity yet. 180: never judged. Full system, bench.track's clips,
+    # seeds 0 / 1, 180 -> 90: look-alike ID switches pan-convoy 7 -> 6 / 5 -> 5, occlusion
+    # 10 -> 7 / 7 -> 7, busy 51 -> 47 / 52 -> 51; MOTA summed over the ten runs 2.43 -> 2.50,
+    # IDF1 4.85 -> 4.87 (orbit seed 1 IDF1 0.42 -> 0.39 the largest fall); egtest01, truck4
+    # unchanged.
+    max_heading_deg: float = 90.0
+    heading_min_speed_px: float = 1.0
     # A fragment the track falls back on (a Split's best part, or a near blob far smaller or
     # larger than it, with no search result) moves the track only as far as its box must go to
     # hold the fragment (or to lie within the larger blob), size kept; off, the track's centre
@@ -168,6 +178,10 @@ class TrackerConfig:
         _require(self, "duplicate_containment", _finite(self.duplicate_containment) and self.duplicate_containment > 0,
                  "a finite number > 0 (> 1 disables)")
         _require(self, "contain_fragments", isinstance(self.contain_fragments, bool), "a bool")
+        _require(self, "max_heading_deg", _finite(self.max_heading_deg) and 0 <= self.max_heading_deg <= 180,
+                 "in [0, 180]")
+        _require(self, "heading_min_speed_px", _finite(self.heading_min_speed_px) and self.heading_min_speed_px >= 0,
+                 "a finite number >= 0")
         _require(self, "travel_alpha", _finite(self.travel_alpha) and 0 < self.travel_alpha <= 1, "in (0, 1]")
         _require(self, "exit_margin_px", _finite(self.exit_margin_px) and self.exit_margin_px >= 0,
                  "a finite number >= 0")

@@ -22,7 +22,7 @@ from typing import Callable, Iterator
 import numpy as np
 
 from tracking.association import TrackAction, associate
-from tracking.geometry import intersection_area, shift_to_contain
+from tracking.geometry import intersection_area, moves_against, shift_to_contain
 from tracking.kalman import BoxFilter
 from tracking.track_config import TrackerConfig
 from tracking.types import Detections
@@ -219,6 +219,9 @@ class Tracker:
         for e, act, j in zip(self._entries, assoc.track_action, assoc.track_det):
             e.action, e.searched = TrackAction(act), False
             box = det[j] if e.action in _MEASURING else None
+            if box is not None and e.travel_v is not None and moves_against(
+                    det_flow[j], e.travel_v * float(dt_s), cfg.max_heading_deg, cfg.heading_min_speed_px):
+                box = None  # a look-alike driving the other way through the track: not its car
             # A fragment (Split, or a near detection far smaller or larger than the track) may
             # be a part of the target or a neighbour: the search (the cascade knows the target's
             # look) goes first and the detection is the fallback. An Object, a lone resized blob

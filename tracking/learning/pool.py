@@ -39,7 +39,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from tracking.learning.cascade import LearnReport, TargetModel
-from tracking.geometry import apply_homography
+from tracking.geometry import apply_homography, moves_against
 from tracking.kalman import carry_size, carry_state, homography_jacobian
 from tracking.learning.config import LearningConfig, ReacquireConfig
 from tracking.learning.experts import iou_with, should_learn
@@ -94,14 +94,8 @@ class LostTarget:
         ``claim_max_heading_deg`` away from the target's last heading? Then it is another car
         (two convoys passing each other). Only judged where both move at least
         ``claim_heading_min_speed_px`` px/frame: below, the direction is noise."""
-        if flow_px is None or dt_s <= 0:
-            return False
-        f = np.asarray(flow_px, float).reshape(2)
-        v = self.velocity_px_s * dt_s
-        nf, nv = float(np.hypot(*f)), float(np.hypot(*v))
-        if not (np.isfinite(nf) and np.isfinite(nv)) or min(nf, nv) < config.claim_heading_min_speed_px:
-            return False
-        return bool(f @ v < np.cos(np.radians(config.claim_max_heading_deg)) * nf * nv)
+        return dt_s > 0 and moves_against(flow_px, self.velocity_px_s * dt_s, config.claim_max_heading_deg,
+                                          config.claim_heading_min_speed_px)
 
     def reachable(self, box_xywh_px: np.ndarray, config: ReacquireConfig) -> bool:
         """Could the target have moved from where it was lost to ``box_xywh_px`` by now? The
