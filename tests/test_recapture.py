@@ -47,7 +47,7 @@ def test_a_claimed_detection_is_born_confirmed_under_the_lost_id() -> None:
     trk = Tracker(TrackerConfig(), ids=itertools.count(1))
     trk.update(_dets((10, 10, 20, 10)), np.eye(3), 0.04, (640, 480))
     out = trk.update(_dets((10, 10, 20, 10), (300, 200, 20, 10)), np.eye(3), 0.04, (640, 480),
-                     claim=lambda box, flow: 42 if box[0] > 100 else None)
+                     claim=lambda box, flow, taken: 42 if box[0] > 100 else None)
     by_id = {t.id: t for t in out}
     assert set(by_id) == {1, 42}
     assert by_id[42].state is TrackState.CONFIRMED and by_id[42].measured_xywh_px == (300, 200, 20, 10)
@@ -123,7 +123,7 @@ def _rarely_detected_lifetime(cfg: TrackerConfig, claim_answers: list, every: in
     trk = Tracker(cfg, ids=itertools.count(1))
     box = (100, 100, 20, 10)
     search = lambda t: np.array(box, float)  # noqa: E731
-    claim = lambda d, flow: next(answers, None)  # noqa: E731
+    claim = lambda d, flow, taken: next(answers, None)  # noqa: E731
     for k in range(100):
         dets = _dets(box) if k < first or k % every == 0 else _dets()
         trk.update(dets, np.eye(3), 0.04, (640, 480), search=search, claim=claim)
@@ -169,7 +169,36 @@ def test_a_scan_restoration_no_detection_confirms_goes_back_to_the_lost_after_it
     assert [t.id for t in trk.tracks] == [5]
     # A claim (a detection matched to a lost target) is no probation: it starts detected.
     trk = Tracker(cfg, ids=itertools.count(1))
-    trk.update(_dets(tuple(box)), np.eye(3), 0.04, (640, 480), claim=lambda d, flow: 7)
+    trk.update(_dets(tuple(box)), np.eye(3), 0.04, (640, 480), claim=lambda d, flow, taken: 7)
     for _ in range(20):
         trk.update(_dets(), np.eye(3), 0.04, (640, 480), search=search)
     assert [t.id for t in trk.tracks] == [7]
+
+
+def test_a_detection_takes_over_the_id_of_a_scans_unconfirmed_restoration() -> None:
+    """The scan restored ID 5 on a chance match (out-of-view, seed 0: on empty ground at the
+    top while the car came back at the bottom). The car's detection may claim 5 all the same:
+    the phantom ends, the car has the ID, and no ID is ever live twice."""
+    phantom, car = np.array([200.0, 20, 50, 24]), (100.0, 400, 34, 20)
+    asked: list[frozenset[int]] = []
+
+    def claim(d, flow, taken):
+        asked.append(taken)
+        return None if 5 in taken else 5
+
+    trk = Tracker(TrackerConfig(), ids=itertools.count(1))
+    trk.update(_dets((400.0, 300, 30, 18)), np.eye(3), 0.04, (640, 480))  # track 1, a live car
+    trk.restore(5, phantom)
+    trk.update(_dets((403.0, 300, 30, 18), car), np.eye(3), 0.04, (640, 480), search=lambda t: t.xywh_px, claim=claim)
+    assert asked[-1] == frozenset({1})  # the live car's ID is taken, the probation's is not
+    ids = [t.id for t in trk.tracks]
+    assert sorted(ids) == [1, 5] and len(set(ids)) == len(ids)
+    (five,) = [t for t in trk.tracks if t.id == 5]
+    assert five.xywh_px == pytest.approx(car, abs=1.0) and five.state is TrackState.CONFIRMED
+    assert trk.removed == () and trk.dropped == ()  # the phantom simply ends: its ID goes on
+    # Once a detection has measured the restoration, its ID is taken like any other.
+    trk = Tracker(TrackerConfig(), ids=itertools.count(1))
+    trk.restore(5, phantom)
+    trk.update(_dets(tuple(phantom)), np.eye(3), 0.04, (640, 480))
+    trk.update(_dets(tuple(phantom), car), np.eye(3), 0.04, (640, 480), claim=claim)
+    assert asked[-1] == frozenset({5}) and sorted(t.id for t in trk.tracks) == [1, 5]  # the car: a new ID

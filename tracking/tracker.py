@@ -72,9 +72,11 @@ class Track:
 SearchFn = Callable[[Track], np.ndarray | tuple[float, float, float, float] | None]
 # Given an unclaimed detection about to be born (its xywh_px box, and its own motion over the
 # ground in px/frame, ``Detections.flow_px``, None or NaN where unknown), return the ID of a
-# lost target it is (to be restored under that ID, confirmed) or None for a new ID. Must never
-# return a live ID.
-ClaimFn = Callable[[np.ndarray, np.ndarray | None], int | None]
+# lost target it is (to be restored under that ID, confirmed) or None for a new ID. The third
+# argument holds the IDs it must not return: every live one, except those of tracks on
+# probation (a scan's restoration no detection has measured) when the detection may take one
+# over (that track then ends).
+ClaimFn = Callable[[np.ndarray, np.ndarray | None, frozenset[int]], int | None]
 
 
 def next_state(state: TrackState, measured: bool, hits: int, age_frames: int, misses: int,
@@ -178,6 +180,13 @@ def _detected(e: _Entry) -> bool:
     return e.measured is not None and not e.searched
 
 
+def _taken_over(entries: list[_Entry]) -> list[_Entry]:
+    """Entries with a track on probation left out where another entry now has its ID (a claim
+    gave a detection the ID of a scan's unconfirmed restoration)."""
+    ids = [e.id for e in entries]
+    return [e for e in entries if not (e.probation and ids.count(e.id) > 1)]
+
+
 class Tracker:
     """The stateful shell around association, the Kalman model and :func:`next_state`."""
 
@@ -262,7 +271,7 @@ class Tracker:
             if e.state is TrackState.TENTATIVE and box is not None and claim is not None:
                 # Not yet published: a lost target may still claim it (its first detection
                 # may have been a fragment the lost model did not recognise).
-                old = claim(box, det_flow[j])
+                old = claim(box, det_flow[j], frozenset(x.id for x in self._entries))
                 if old is not None:
                     e.id, e.state, e.hits = int(old), TrackState.CONFIRMED, max(e.hits, cfg.confirm_hits)
                     e.restored = True
@@ -281,9 +290,10 @@ class Tracker:
 
         first = TrackState.CONFIRMED if cfg.confirm_hits <= 1 else TrackState.TENTATIVE
         for j in assoc.new_dets:
-            old = claim(det[j], det_flow[j]) if claim is not None else None
+            taken = frozenset([e.id for e in live if not e.probation] + [e.id for e in removed + dropped])
+            old = claim(det[j], det_flow[j], taken) if claim is not None else None
             if old is not None:
-                live.append(self._restored(int(old), det[j], searched=False))
+                live = _taken_over(live + [self._restored(int(old), det[j], searched=False, live=live)])
             else:
                 entry = _Entry(next(self._ids), BoxFilter(det[j], cfg.kalman), first)
                 entry.measured = tuple(float(v) for v in det[j])
@@ -293,8 +303,9 @@ class Tracker:
         self.dropped = tuple(e.view(win) for e in dropped)
         return self.tracks
 
-    def _restored(self, track_id: int, xywh_px: np.ndarray, searched: bool) -> _Entry:
-        if any(e.id == track_id for e in self._entries):
+    def _restored(self, track_id: int, xywh_px: np.ndarray, searched: bool,
+                  live: list[_Entry] | None = None) -> _Entry:
+        if any(e.id == track_id and not (live is not None and e.probation) for e in (self._entries if live is None else live)):
             raise ValueError(f"Tracker: ID {track_id} is live; a lost target cannot be restored over it")
         cfg = self.config
         e = _Entry(track_id, BoxFilter(np.asarray(xywh_px, float), cfg.kalman), TrackState.CONFIRMED,

@@ -265,3 +265,18 @@ def test_a_detection_moving_against_a_lost_cars_heading_does_not_claim_it() -> N
     lt = lost_pool().lost[1]
     assert not lt.heads_away(np.array([-3.0, 0.0]), 0.04, rc)
     assert lt.heads_away(np.array([-3.0, 0.0]), 0.04, ReacquireConfig())
+
+
+def test_a_scans_unconfirmed_restoration_can_still_be_claimed_unless_its_id_is_taken() -> None:
+    rng = np.random.default_rng(2)
+    bg = ground(rng)
+    the_car = car(rng)
+    back = (110, 105)
+    for taken, claimed in ((frozenset(), 1), (frozenset({1}), None)):
+        pool = _lost_car_pool(LearningConfig(), np.random.default_rng(2), bg, the_car)
+        assert [tid for tid, _ in pool.recapture(paste(bg, (the_car, back)), ())] == [1]  # on probation
+        pool.begin_frame(np.eye(3), 0.04)
+        real = (86, 100)  # where the car really is, near where it was lost
+        assert pool.claim(paste(bg, (the_car, real)))(box(the_car, real), None, taken) == claimed
+        assert 1 in pool.models and not pool.lost
+        assert (1 in pool._probation) == (claimed is None)  # taken over: no restoration to undo

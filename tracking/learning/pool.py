@@ -9,7 +9,8 @@
    enough, not a blob far larger than the target and not moving against the target's last
    heading; a local cascade around it decides;
    none where two look-alikes are about as far from it), so a returning target keeps its
-   old ID;
+   old ID. A scan's restoration no detection has confirmed is a candidate too: a chance
+   match elsewhere in the frame does not keep the returning car from its ID;
 3. ``update(grey, tracks, removed, t_ns)`` learns: a model is born when a track is first
    confirmed on a detection, every "Object" frame teaches it (P-expert: the associated
    detection; N-expert: the windows it wrongly accepts; the other live targets' boxes), and
@@ -151,15 +152,20 @@ class ModelPool:
     def claim(self, grey: np.ndarray) -> ClaimFn:
         rc, nn_thr = self.config.reacquire, self.config.nn.threshold
 
-        def claim(det_xywh_px: np.ndarray, det_flow_px: np.ndarray | None = None) -> int | None:
-            if not self.lost or rc.claim_candidates == 0:
+        def claim(det_xywh_px: np.ndarray, det_flow_px: np.ndarray | None = None,
+                  taken: frozenset[int] = frozenset()) -> int | None:
+            # A scan's restoration no detection has confirmed yet is a candidate too (unless the
+            # tracker says its ID is taken), judged from where it was lost: a chance match
+            # elsewhere must not keep its car from its ID.
+            pending = {**self.lost, **{tid: lt for tid, lt in self._probation.items() if tid not in taken}}
+            if not pending or rc.claim_candidates == 0:
                 return None
             # Look-alikes are told apart by where they should be: the nearest plausible lost
             # target (similar enough, within reach, heading the detection's way) is tried first.
-            near = sorted((lt.distance_boxes(det_xywh_px), tid) for tid, lt in self.lost.items()
+            near = sorted((lt.distance_boxes(det_xywh_px), tid) for tid, lt in pending.items()
                           if lt.reachable(det_xywh_px, rc) and not lt.outgrown(det_xywh_px, rc.claim_max_area_ratio)
                           and not lt.heads_away(det_flow_px, self._dt_s, rc))
-            sims = [(self.lost[tid].model.similarity(grey, det_xywh_px), tid, d <= rc.claim_near_boxes, d)
+            sims = [(pending[tid].model.similarity(grey, det_xywh_px), tid, d <= rc.claim_near_boxes, d)
                     for d, tid in near[:rc.claim_candidates]]
             sims = [(sim, tid, at, d) for sim, tid, at, d in sims
                     if sim >= (rc.claim_near_min_similarity if at else rc.claim_min_similarity)]
@@ -175,9 +181,14 @@ class ModelPool:
                 # tell which this is, and a wrong claim costs two identities, not one.
                 return None
             for sim, tid, at, _ in alike:  # nearest first
-                if at or sim >= nn_thr or self.lost[tid].model.detect(
+                if at or sim >= nn_thr or pending[tid].model.detect(
                         grey, np.asarray(det_xywh_px, float)).box_xywh_px is not None:
-                    self._revive(tid, det_xywh_px)
+                    if tid in self._probation:  # the detection takes the restoration over
+                        del self._probation[tid]
+                        self.models[tid].last_xywh_px = np.asarray(det_xywh_px, float).reshape(4)
+                        self.revived.append(tid)
+                    else:
+                        self._revive(tid, det_xywh_px)
                     return tid
             return None
 
