@@ -305,7 +305,10 @@ class Tracker:
 
     def _restored(self, track_id: int, xywh_px: np.ndarray, searched: bool,
                   live: list[_Entry] | None = None) -> _Entry:
-        if any(e.id == track_id and not (live is not None and e.probation) for e in (self._entries if live is None else live)):
+        """A confirmed entry for a restored ID. Given this frame's ``live`` entries, a track on
+        probation there may hold the ID (a claim takes it over); otherwise none may."""
+        holders = self._entries if live is None else [e for e in live if not e.probation]
+        if any(e.id == track_id for e in holders):
             raise ValueError(f"Tracker: ID {track_id} is live; a lost target cannot be restored over it")
         cfg = self.config
         e = _Entry(track_id, BoxFilter(np.asarray(xywh_px, float), cfg.kalman), TrackState.CONFIRMED,
