@@ -52,8 +52,11 @@ _NUM = {"type": "number"}
 _INT = {"type": "integer"}
 _BOX = {"type": "array", "items": _NUM, "minItems": 4, "maxItems": 4, "description": "x, y, w, h in image pixels"}
 _FRAME = {"frame_index": _INT, "t_ns": {**_INT, "description": "capture time on the source's clock"}}
+_FLOW = {"type": ["array", "null"], "items": _NUM, "minItems": 2, "maxItems": 2,
+         "description": "the blob's own motion over the ground (mean residual flow), px/frame; null: carried, not measured"}
 _SOA = {"type": "object", "properties": {"xywh_px": {"type": "array", "items": _BOX}, "score": {"type": "array", "items": _NUM},
-                                         "n_points": {"type": "array", "items": _INT}}}
+                                         "n_points": {"type": "array", "items": _INT},
+                                         "flow_px": {"type": "array", "items": _FLOW}}}
 
 
 def _obj(title: str, props: dict, required: Iterable[str] = ()) -> dict:
@@ -190,8 +193,11 @@ def tracks_doc(frame_index: int, t_ns: int, tracks: Iterable, **extra: Any) -> d
 
 
 def _soa(d) -> dict:
-    return {"xywh_px": np.asarray(d.xywh_px, float).tolist(), "score": np.asarray(d.score, float).tolist(),
-            "n_points": np.asarray(d.n_points).astype(int).tolist()}
+    doc = {"xywh_px": np.asarray(d.xywh_px, float).tolist(), "score": np.asarray(d.score, float).tolist(),
+           "n_points": np.asarray(d.n_points).astype(int).tolist()}
+    if d.flow_px is not None:  # JSON has no NaN: a carried box's unknown flow is null
+        doc["flow_px"] = [f if np.isfinite(f).all() else None for f in np.asarray(d.flow_px, float).tolist()]
+    return doc
 
 
 def detections_doc(frame_index: int, t_ns: int, blobs, detections) -> dict:

@@ -151,6 +151,14 @@ def test_every_topic_of_a_simulated_flight_reads_back_as_produced(offline_flight
     for _, g in f.topic(S.GROUND_TRUTH)[::37]:
         truth = sim.render(g["frame_index"]).truth
         assert g["ids"] == truth.ids.tolist() and np.array_equal(np.array(g["xywh_px"]), truth.xywh_px)
+    # detections carry their blobs' motion: one [dx, dy] per box, null only for a carried one
+    docs = [m for _, m in f.topic(S.DETECTIONS)]
+    for m in docs:
+        for key in ("blobs", "detections"):
+            assert len(m[key]["flow_px"]) == len(m[key]["xywh_px"])
+        assert all(v is not None for v in m["blobs"]["flow_px"])
+    moving = [v for m in docs for v in m["detections"]["flow_px"] if v is not None]
+    assert len(moving) > 50 and np.median(np.hypot(*np.array(moving).T)) > 1.0  # the convoys drive at ~2.4 px/frame
     # the recorded published tracks are the run's --tracks-out, row for row
     from logs.review import published_rows
 

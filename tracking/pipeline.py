@@ -74,7 +74,7 @@ class StepResult:
 
 
 def _empty() -> Detections:
-    return Detections(np.zeros((0, 4)), np.zeros(0), np.zeros(0, dtype=int))
+    return Detections(np.zeros((0, 4)), np.zeros(0), np.zeros(0, dtype=int), np.zeros((0, 2)))
 
 
 class Pipeline:
