@@ -196,9 +196,9 @@ def _fit(xyxy_px: np.ndarray, flow_px: np.ndarray, blobs_xyxy_px: np.ndarray, co
     touch = (cx0 <= x1 + 1) & (cx1 >= x0 - 1) & (cy0 <= y1 + 1) & (cy1 >= y0 - 1)
     if not touch.any():
         return np.array([x0, y0, x1, y1])
-    k0, k1 = np.asarray(core_xyxy_px, float)[:2], np.asarray(core_xyxy_px, float)[2:]
-    bx0, by0 = min(float(cx0[touch].min()), k0[0]), min(float(cy0[touch].min()), k0[1])
-    bx1, by1 = max(float(cx1[touch].max()), k1[0]), max(float(cy1[touch].max()), k1[1])
+    k0, k1, k2, k3 = (float(v) for v in core_xyxy_px)
+    bx0, by0 = min(float(cx0[touch].min()), k0), min(float(cy0[touch].min()), k1)
+    bx1, by1 = max(float(cx1[touch].max()), k2), max(float(cy1[touch].max()), k3)
     fx, fy = (float(v) for v in flow_px)
     pull_x, pull_y = min(abs(fx), 0.5 * (bx1 - bx0)), min(abs(fy), 0.5 * (by1 - by0))
     if fx > 0:

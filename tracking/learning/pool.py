@@ -138,7 +138,9 @@ class ModelPool:
         return np.random.default_rng([self.config.seed, int(track_id)])
 
     def _revive(self, track_id: int, box_xywh_px: np.ndarray) -> LostTarget:
-        lt = self.lost.pop(track_id)
+        """Back in play at ``box_xywh_px``: a lost target, or a scan's unconfirmed restoration
+        that a detection takes over (its model is already live)."""
+        lt = self.lost.pop(track_id) if track_id in self.lost else self._probation.pop(track_id)
         lt.model.last_xywh_px = np.asarray(box_xywh_px, float).reshape(4)
         self.models[track_id] = lt.model
         self.revived.append(track_id)
@@ -183,12 +185,7 @@ class ModelPool:
             for sim, tid, at, _ in alike:  # nearest first
                 if at or sim >= nn_thr or pending[tid].model.detect(
                         grey, np.asarray(det_xywh_px, float)).box_xywh_px is not None:
-                    if tid in self._probation:  # the detection takes the restoration over
-                        del self._probation[tid]
-                        self.models[tid].last_xywh_px = np.asarray(det_xywh_px, float).reshape(4)
-                        self.revived.append(tid)
-                    else:
-                        self._revive(tid, det_xywh_px)
+                    self._revive(tid, det_xywh_px)
                     return tid
             return None
 
