@@ -140,7 +140,8 @@ class DetectConfig:
     # sparse). Detections' median IoU with the truth (matched at >= 0.3, first 300 frames, seed
     # 0), inf -> 1.5: pan-convoy 0.57 -> 0.67, out-of-view 0.55 -> 0.65, occlusion 0.71 -> 0.81,
     # orbit 0.51 -> 0.55, busy 0.51 unchanged (its cars move 0.5-1.5 px/frame, where fitting
-    # would lose: 0.50 -> 0.37). Full system, seeds 0 / 1,
+    # loses: fitted at 1-1.5 px/frame its blobs' median would be 0.41 against 0.50). Full
+    # system, seeds 0 / 1,
     # inf -> 1.5: MOTA pan-convoy 0.41 -> 0.66 / 0.52 -> 0.73, out-of-view 0.63 -> 0.87 /
     # 0.61 -> 0.63, orbit -0.25 -> -0.27 / -0.07 -> 0.07, occlusion 0.12 -> 0.10 / -0.03 ->
     # 0.01, busy about unchanged; egtest01 IoU 0.64 unchanged. inf: never.
