@@ -12,7 +12,7 @@ from hypothesis import strategies as st
 
 from tracking.config import DetectConfig
 from tracking.detect import (CandidateSet, carry_boxes, cluster_outliers, detect_moving, refine_box, refine_boxes,
-                             shadow_at, shadow_maps, update_persistence)
+                             shadow_at, shadow_maps, shadow_pixels, update_persistence)
 from tracking.geometry import iou_matrix
 from tracking.types import Detections
 
@@ -279,6 +279,29 @@ def test_refined_box_grows_less_into_a_moving_shadow() -> None:
     np.testing.assert_allclose(on[[1, 2]], _BLOCK[[1, 2]], atol=1.0)
     off = refine_box(hull, np.array([0.0, 3.0]), _PREV, _CUR, _H, replace(CFG, shadow=False))
     assert off[0] == pytest.approx(_SHADOW_X0)
+
+
+def test_shadow_pixels_are_the_shadow_maps_pixels_judged_sparsely() -> None:
+    """The sparse test refinement uses marks exactly what the map of the whole window marks,
+    on the synthetic shadow and on whole simulated frames; ``among`` only narrows it."""
+    from sitl import scenarios
+    from sitl.render import Simulator
+
+    cases = [(_CUR, cv2.warpPerspective(_PREV, _H, (320, 240), flags=cv2.INTER_LINEAR))]
+    for name, k in (("out-of-view", 100), ("busy", 30)):
+        sim = Simulator(scenarios.build(name, seed=0, n_frames=k + 2))
+        g0, g1 = (cv2.cvtColor(sim.render(j).image_bgr, cv2.COLOR_BGR2GRAY) for j in (k, k + 1))
+        cases.append((g1, cv2.warpPerspective(g0, sim.true_frame_homography(k, k + 1), g1.shape[::-1])))
+    for cur, warped in cases:
+        changed = cv2.absdiff(cur, warped) > CFG.refine_diff_min
+        dense = shadow_maps(cur, warped, changed, CFG)[1]
+        assert dense.sum() >= 20  # shadows to find
+        np.testing.assert_array_equal(shadow_pixels(cur, warped, changed, CFG), dense)
+        among = np.zeros_like(changed)
+        among[:, : cur.shape[1] // 2] = True
+        np.testing.assert_array_equal(shadow_pixels(cur, warped, changed, CFG, among=among), dense & among)
+    blank = np.zeros((40, 40), np.uint8)
+    assert not shadow_pixels(blank, blank, blank > 0, CFG).any()
 
 
 def test_shadow_settings_are_validated_by_name() -> None:

@@ -26,6 +26,7 @@ from dataclasses import dataclass, replace
 
 import cv2
 import numpy as np
+import scipy.sparse
 import sklearn
 from sklearn.cluster import DBSCAN
 
@@ -37,6 +38,7 @@ __all__ = [
     "refine_box",
     "refine_boxes",
     "shadow_maps",
+    "shadow_pixels",
     "shadow_at",
     "cluster_outliers",
     "detect_moving",
@@ -60,34 +62,51 @@ def _roi(xyxy_px: np.ndarray, margin_px: float, shape: tuple[int, ...]) -> tuple
 
 
 def _shadow_window(c: np.ndarray, w: np.ndarray, m: np.ndarray, gx: np.ndarray, gy: np.ndarray,
-                   in_gain: np.ndarray, box, config: DetectConfig) -> np.ndarray:
-    """The shadow test of :func:`shadow_maps` on window sums: ``box`` sums an array over each
-    window (a box filter over a map, or a sum over each corner's patch), the rest is per pixel."""
-    mc, mw = m * c, m * w
-    n = box(m)
-    sc, sw = box(mc), box(mw)
+                   in_gain: np.ndarray, sums, config: DetectConfig) -> np.ndarray:
+    """The shadow test of :func:`shadow_maps` on window sums: ``sums`` takes a list of arrays and
+    sums each over every window (box filters over maps, or a sum over each corner's patch, only
+    where the answer is wanted); the test itself is on those sums."""
+    mc, mw, md = m * c, m * w, m * (c - w)
+    mgx, mgy = m * gx, m * gy
+    n, sc, sw, scc, sww, scw, s_gain, dd, dw, axx, axy, ayy, bx, by = sums([
+        m, mc, mw, mc * c, mw * w, mc * w, m * in_gain.astype(np.float32), md * (c - w), md * w,
+        mgx * gx, mgx * gy, mgy * gy, md * gx, md * gy])
     inv_n = 1.0 / np.maximum(n, 1.0)
-    vc = box(mc * c) - sc * sc * inv_n
-    vw = box(mw * w) - sw * sw * inv_n
-    cov = box(mc * w) - sc * sw * inv_n
+    vc = scc - sc * sc * inv_n
+    vw = sww - sw * sw * inv_n
+    cov = scw - sc * sw * inv_n
     # Variance floor: 4 grey levels std per changed pixel, below which texture is not measurable.
     floor = 16.0 * n
     ok = (n >= config.shadow_win_px) & (vc > floor) & (vw > floor)
     ncc = cov / np.sqrt(np.maximum(vc * vw, 1e-6))
-    share = box(m * in_gain.astype(np.float32)) * inv_n
+    share = s_gain * inv_n
     # A smooth dark object shifted by less than its blur also correlates with its previous
     # self; but its change is a shift (d = -f . grad), a shadow's a gain on the texture (d ∝ w).
     # A shadow's edge is a shift too, so the gain fit need only be not much worse.
-    md = m * (c - w)
-    dd = box(md * (c - w))
-    dw = box(md * w)
-    res_gain = dd - dw * dw / np.maximum(box(mw * w), 1e-6)
-    mgx, mgy = m * gx, m * gy
-    axx, axy, ayy = box(mgx * gx), box(mgx * gy), box(mgy * gy)
-    bx, by = box(md * gx), box(md * gy)
+    res_gain = dd - dw * dw / np.maximum(sww, 1e-6)
     det = np.maximum(axx * ayy - axy * axy, 1e-6)
     res_shift = dd - (ayy * bx * bx - 2 * axy * bx * by + axx * by * by) / det
     return ok & (ncc >= config.shadow_ncc_min) & (share >= 0.5) & (res_gain <= config.shadow_gain_vs_shift * res_shift)
+
+
+def _box_sums(win_px: int, at: np.ndarray | None = None):
+    """``sums`` for :func:`_shadow_window` over maps: unnormalised ``win_px`` box filters, four
+    maps to a call (one pass over a four-channel image costs about half of four), read at the
+    flat indices ``at`` only (None: everywhere)."""
+    k = (win_px, win_px)
+
+    def sums(maps: list[np.ndarray]) -> list[np.ndarray]:
+        out: list[np.ndarray] = []
+        for i in range(0, len(maps), 4):
+            group = maps[i:i + 4]
+            s = cv2.boxFilter(cv2.merge(group) if len(group) > 1 else group[0], cv2.CV_32F, k,
+                              normalize=False, borderType=cv2.BORDER_CONSTANT).reshape(-1, len(group))
+            if at is not None:
+                s = s[at]
+            out += [s[:, j] if at is not None else s[:, j].reshape(maps[0].shape) for j in range(len(group))]
+        return out
+
+    return sums
 
 
 def _in_gain(c: np.ndarray, w: np.ndarray, config: DetectConfig) -> np.ndarray:
@@ -112,20 +131,75 @@ def shadow_maps(
     that are themselves a shadow's gain (what a box may not grow into). A window with fewer
     than ``shadow_win_px`` changed pixels, or flat on either side, is not called a shadow.
     """
+    c, w, m, gx, gy, in_gain = _shadow_inputs(cur, warped, changed, config)
+    window = _shadow_window(c, w, m, gx, gy, in_gain, _box_sums(config.shadow_win_px), config)
+    return window, changed & in_gain & window
+
+
+def _shadow_inputs(cur: np.ndarray, warped: np.ndarray, changed: np.ndarray, config: DetectConfig):
     c = cur.astype(np.float32)
     w = warped.astype(np.float32)
     m = changed.astype(np.float32)
-    in_gain = _in_gain(c, w, config)
-    k = (config.shadow_win_px, config.shadow_win_px)
-
-    def box(a: np.ndarray) -> np.ndarray:
-        return cv2.boxFilter(a, cv2.CV_32F, k, normalize=False, borderType=cv2.BORDER_CONSTANT)
-
     mean = 0.5 * (c + w)
     gx = cv2.Sobel(mean, cv2.CV_32F, 1, 0, ksize=1, scale=0.5)
     gy = cv2.Sobel(mean, cv2.CV_32F, 0, 1, ksize=1, scale=0.5)
-    window = _shadow_window(c, w, m, gx, gy, in_gain, box, config)
-    return window, changed & in_gain & window
+    return c, w, m, gx, gy, _in_gain(c, w, config)
+
+
+def _reflect(i: np.ndarray, n: int) -> np.ndarray:
+    """Indices past either end mirrored as OpenCV's default border (BORDER_REFLECT_101) does."""
+    i = np.abs(i)
+    return np.where(i > n - 1, 2 * (n - 1) - i, i)
+
+
+def shadow_pixels(cur: np.ndarray, warped: np.ndarray, changed: np.ndarray, config: DetectConfig,
+                  among: np.ndarray | None = None) -> np.ndarray:
+    """:func:`shadow_maps`' ``pixel`` map alone, judged only ``among`` these pixels (default:
+    all): what box refinement needs, which asks only about the pixels it would call moving.
+
+    Only changed pixels enter the test's window sums and only the changed pixels in a shadow's
+    gain can be marked, a few percent of a refinement canvas, so the sums are taken over the
+    changed pixels around each such pixel, not as box filters over whole maps (float64 sums,
+    so a window's figures may differ from the maps' float32 ones in the last digits).
+    """
+    out = np.zeros(changed.shape, bool)
+    ys, xs = np.nonzero(changed)
+    if len(ys) == 0:
+        return out
+    hgt, wid = changed.shape
+    c = cur[ys, xs].astype(np.float64)
+    w = warped[ys, xs].astype(np.float64)
+    in_gain = _in_gain(c, w, config)
+    at = np.flatnonzero(in_gain if among is None else in_gain & among[ys, xs])
+    if len(at) == 0:
+        return out
+
+    def mean(y: np.ndarray, x: np.ndarray) -> np.ndarray:
+        return 0.5 * (cur[y, x].astype(np.float64) + warped[y, x])
+
+    gx = 0.5 * (mean(ys, _reflect(xs + 1, wid)) - mean(ys, _reflect(xs - 1, wid)))
+    gy = 0.5 * (mean(_reflect(ys + 1, hgt), xs) - mean(_reflect(ys - 1, hgt), xs))
+    r = config.shadow_win_px // 2
+    stride = wid + 2 * r
+    index = np.full((hgt + 2 * r) * stride, -1, np.int32)  # changed pixel -> its row in the sums' table
+    flat = (ys + r) * stride + (xs + r)
+    index[flat] = np.arange(len(ys), dtype=np.int32)
+    d = np.arange(-r, r + 1)
+    offsets = (d[:, None] * stride + d[None, :]).ravel()
+    near = index[flat[at][:, None] + offsets]  # (P, win²): each pixel's changed neighbours, -1 for others
+    valid = near >= 0
+    cols = near[valid]  # row by row, as CSR wants them
+    indptr = np.zeros(len(at) + 1, np.intp)
+    np.cumsum(np.count_nonzero(valid, axis=1), out=indptr[1:])
+    window = scipy.sparse.csr_matrix((np.ones(len(cols), np.float32), cols, indptr), shape=(len(at), len(ys)))
+
+    def sums(columns: list[np.ndarray]) -> list[np.ndarray]:
+        # float32 sums (as the maps' box filters take them) of grey-level products: exact to
+        # well under a grey level over a window; the test's differences are then in float64.
+        return list((window @ np.column_stack(columns).astype(np.float32)).T.astype(np.float64))
+
+    out[ys[at], xs[at]] = _shadow_window(c, w, np.ones(len(ys)), gx, gy, in_gain, sums, config)
+    return out
 
 
 def shadow_at(
@@ -161,55 +235,42 @@ def shadow_at(
     gy = 0.5 * (mean[:, 2:, 1:-1] - mean[:, :-2, 1:-1])
     c, w = cur[:, 1:-1, 1:-1], warped[:, 1:-1, 1:-1]
     m = (np.abs(c - w) > config.refine_diff_min).astype(np.float32)
-    return _shadow_window(c, w, m, gx, gy, _in_gain(c, w, config), lambda a: a.sum(axis=(1, 2)), config)
+    return _shadow_window(c, w, m, gx, gy, _in_gain(c, w, config), lambda maps: [a.sum(axis=(1, 2)) for a in maps],
+                          config)
 
 
-def _grow(xyxy_px: np.ndarray, flow_px: np.ndarray, blobs_xyxy_px: np.ndarray) -> np.ndarray:
-    """Grow a box to the moving blobs (their bounding boxes, image pixels) that touch it, then
-    pull its trailing side in by the residual flow ``flow_px`` (never inside the box itself)."""
-    x0, y0, x1, y1 = (float(v) for v in xyxy_px)
-    cx0, cy0, cx1, cy1 = np.asarray(blobs_xyxy_px, float).reshape(-1, 4).T
-    touch = (cx0 <= x1 + 1) & (cx1 >= x0 - 1) & (cy0 <= y1 + 1) & (cy1 >= y0 - 1)
-    if not touch.any():
-        return np.array([x0, y0, x1, y1])
-    bx0, by0 = min(x0, float(cx0[touch].min())), min(y0, float(cy0[touch].min()))
-    bx1, by1 = max(x1, float(cx1[touch].max())), max(y1, float(cy1[touch].max()))
-    fx, fy = (float(v) for v in flow_px)
-    if fx > 0:
-        bx0 = min(bx0 + fx, x0)
-    else:
-        bx1 = max(bx1 + fx, x1)
-    if fy > 0:
-        by0 = min(by0 + fy, y0)
-    else:
-        by1 = max(by1 + fy, y1)
-    return np.array([bx0, by0, bx1, by1])
+def _grow_or_fit(boxes: np.ndarray, flows: np.ndarray, blobs: np.ndarray, owner: np.ndarray,
+                 cores: np.ndarray, fit: np.ndarray) -> np.ndarray:
+    """Each (m, 4) box against the moving blobs (image xyxy, ``owner`` = which box's window
+    each came from) that touch it, given its (m, 2) residual flow:
 
+    * grown (``fit`` False): the box takes in those blobs, then its trailing side is pulled in
+      by the flow, never inside the box itself;
+    * fitted (``fit`` True): the box of those blobs and of its core (the corners' own extent:
+      the silhouette can miss a low-contrast side, the corners cannot be off the vehicle), the
+      trailing side then pulled in by the flow, by at most half the box.
 
-def _fit(xyxy_px: np.ndarray, flow_px: np.ndarray, blobs_xyxy_px: np.ndarray, core_xyxy_px: np.ndarray) -> np.ndarray:
-    """The box of the moving blobs that touch ``xyxy_px`` and of ``core_xyxy_px`` (the corners'
-    own extent: the silhouette can miss a low-contrast side, the corners cannot be off the
-    vehicle), its trailing side then pulled in by the residual flow ``flow_px`` (by at most half
-    the box). No blob touching: ``xyxy_px`` as it is."""
-    x0, y0, x1, y1 = (float(v) for v in xyxy_px)
-    cx0, cy0, cx1, cy1 = np.asarray(blobs_xyxy_px, float).reshape(-1, 4).T
-    touch = (cx0 <= x1 + 1) & (cx1 >= x0 - 1) & (cy0 <= y1 + 1) & (cy1 >= y0 - 1)
-    if not touch.any():
-        return np.array([x0, y0, x1, y1])
-    k0, k1, k2, k3 = (float(v) for v in core_xyxy_px)
-    bx0, by0 = min(float(cx0[touch].min()), k0), min(float(cy0[touch].min()), k1)
-    bx1, by1 = max(float(cx1[touch].max()), k2), max(float(cy1[touch].max()), k3)
-    fx, fy = (float(v) for v in flow_px)
-    pull_x, pull_y = min(abs(fx), 0.5 * (bx1 - bx0)), min(abs(fy), 0.5 * (by1 - by0))
-    if fx > 0:
-        bx0 += pull_x
-    else:
-        bx1 -= pull_x
-    if fy > 0:
-        by0 += pull_y
-    else:
-        by1 -= pull_y
-    return np.array([bx0, by0, bx1, by1])
+    A box no blob touches stays as it is. All boxes at once: (m, 4)."""
+    out = boxes.astype(float, copy=True)
+    b = boxes[owner]
+    touch = ((blobs[:, 0] <= b[:, 2] + 1) & (blobs[:, 2] >= b[:, 0] - 1)
+             & (blobs[:, 1] <= b[:, 3] + 1) & (blobs[:, 3] >= b[:, 1] - 1))
+    lo = np.full((len(boxes), 2), np.inf)
+    hi = np.full((len(boxes), 2), -np.inf)
+    np.minimum.at(lo, owner[touch], blobs[touch, :2])
+    np.maximum.at(hi, owner[touch], blobs[touch, 2:])
+    hit = np.isfinite(lo[:, 0])
+    base = np.where(fit[:, None], cores, boxes)  # what the blobs' extent is joined with
+    ext = np.hstack([np.minimum(lo, base[:, :2]), np.maximum(hi, base[:, 2:])])
+    forward = flows > 0  # per axis: the trailing side is the low one
+    pull = np.where(fit[:, None], np.minimum(np.abs(flows), 0.5 * (ext[:, 2:] - ext[:, :2])), np.abs(flows))
+    low = np.where(forward, ext[:, :2] + pull, ext[:, :2])
+    high = np.where(forward, ext[:, 2:], ext[:, 2:] - pull)
+    grown = ~fit[:, None]  # a grown box's pull stops at the box itself
+    low = np.where(grown & forward, np.minimum(low, boxes[:, :2]), low)
+    high = np.where(grown & ~forward, np.maximum(high, boxes[:, 2:]), high)
+    out[hit] = np.hstack([low, high])[hit]
+    return out
 
 
 def _refine_margin(xyxy_px: np.ndarray, config: DetectConfig) -> float:
@@ -282,16 +343,15 @@ def refine_boxes(
     changed = (diff > config.refine_diff_min) & inside
     moving = (diff > config.refine_diff_min + 0.5 * config.refine_misreg_px * grad) & inside
     if config.shadow:
-        moving &= ~shadow_maps(cur_c, warped_c, changed, config)[1]
+        moving &= ~shadow_pixels(cur_c, warped_c, changed, config, among=moving)
     n, _, stats, _ = cv2.connectedComponentsWithStats(moving.astype(np.uint8), connectivity=8)
     stats = stats[1:n]
     owner = tile[stats[:, 1], stats[:, 0]]  # a blob never leaves its tile: zeros lie between
     origin = np.array([(rois[i][0] - ox, rois[i][1] - oy) for i, (ox, oy) in zip(use, at)], float).reshape(-1, 2)
     blobs = np.hstack([stats[:, :2] + origin[owner], stats[:, :2] + stats[:, 2:4] + origin[owner]])
     fit = np.hypot(flows[:, 0], flows[:, 1]) >= config.refine_fit_speed_px
-    for t, i in enumerate(use):
-        out[i] = (_fit(boxes[i], flows[i], blobs[owner == t], cores[i]) if fit[i]
-                  else _grow(boxes[i], flows[i], blobs[owner == t]))
+    u = np.asarray(use, np.intp)
+    out[u] = _grow_or_fit(boxes[u], flows[u], blobs, owner, cores[u], fit[u])
     return out
 
 
