@@ -304,6 +304,65 @@ def test_shadow_pixels_are_the_shadow_maps_pixels_judged_sparsely() -> None:
     assert not shadow_pixels(blank, blank, blank > 0, CFG).any()
 
 
+def _slow_scene(k: int) -> np.ndarray:
+    """Grey frame k of a still camera over textured ground and a bright textured 12x24 block at
+    x = 100, y = 80 + 0.75 k: a vehicle too slow to show its silhouette against the last frame."""
+    rng = np.random.default_rng(5)
+    ground = cv2.GaussianBlur(rng.uniform(70, 150, (240, 320)).astype(np.float32), (0, 0), 0.8)
+    tex = cv2.GaussianBlur(rng.uniform(170, 250, (24, 12)).astype(np.float32), (0, 0), 0.8)
+    at = np.float32([[1, 0, 100], [0, 1, 80 + 0.75 * k]])
+    block = cv2.warpAffine(tex, at, (320, 240), flags=cv2.INTER_LINEAR)
+    cover = cv2.warpAffine(np.ones_like(tex), at, (320, 240), flags=cv2.INTER_LINEAR)
+    return np.clip(ground * (1 - cover) + block, 0, 255).astype(np.uint8)
+
+
+def test_a_slow_blob_is_fitted_against_an_older_frame() -> None:
+    """At 0.75 px/frame the block is too slow to be fitted against the last frame, so its padded
+    hull only grows; against the frame before that it has moved 1.5 px and is fitted: the pad
+    goes, the box is the block's. Allowed only one frame back, it grows as without history."""
+    f = [_slow_scene(k) for k in range(4)]
+    block = np.array([100.0, 82.25, 112.0, 106.25])  # in frame 3
+    core = np.array([101.0, 83.25, 111.0, 103.75])  # the corners' extent, just inside the block
+    hull = core + [-2.0, -2.0, 2.0, 2.0]  # padded by pad_px
+    eye, flow = np.eye(3), np.array([0.0, 0.75])
+    as_xywh = lambda b: np.r_[b[:2], b[2:] - b[:2]][None]  # noqa: E731
+    iou = lambda b: iou_matrix(as_xywh(b), as_xywh(block))[0, 0]  # noqa: E731
+    cfg = replace(CFG, refine_max_baseline=3)
+    history = [(f[1], eye), (f[0], eye)]  # 2 and 3 frames back
+    fitted = refine_box(hull, flow, f[2], f[3], eye, cfg, core, history)
+    np.testing.assert_allclose(fitted, block, atol=1.0)
+    grown = refine_box(hull, flow, f[2], f[3], eye, cfg, core)
+    assert np.all(grown[:2] <= hull[:2] + 0.5) and grown[2] >= hull[2]  # the pad kept
+    assert iou(grown) < iou(fitted) - 0.08
+    np.testing.assert_array_equal(refine_box(hull, flow, f[2], f[3], eye, replace(cfg, refine_max_baseline=1), core,
+                                             history), grown)
+
+
+def test_slow_vehicles_boxes_are_fitted_against_older_frames() -> None:
+    """Against the simulator's truth, through the pipeline (which keeps the older frames):
+    busy's cars move 0.5-1.5 px/frame, too slow to be fitted against the last frame; fitted
+    against older ones their boxes match the truth better than the grown hulls do."""
+    from sitl import scenarios
+    from sitl.render import Simulator
+    from tracking.pipeline import Pipeline, PipelineConfig
+    from tracking.types import Frame
+
+    sim = Simulator(scenarios.build("busy", seed=0, n_frames=30))
+    pipes = {k: Pipeline(PipelineConfig(detect=replace(CFG, refine_max_baseline=k), learning=None)) for k in (1, 3)}
+    ious: dict[int, list[float]] = {1: [], 3: []}
+    for k in range(30):
+        f = sim.render(k)
+        t = f.truth
+        gt = t.xywh_px[t.in_view & t.moving & (t.visibility > 0.9)]
+        for n, pipe in pipes.items():
+            blobs = pipe.step(Frame(k, f.t_ns, f.image_bgr)).blobs
+            if k >= 3 and len(blobs) and len(gt):
+                best = iou_matrix(blobs.xywh_px, gt).max(axis=1)
+                ious[n] += best[best >= 0.3].tolist()
+    assert len(ious[1]) >= 300 and len(ious[3]) >= 0.95 * len(ious[1])  # as many cars found
+    assert np.median(ious[3]) >= np.median(ious[1]) + 0.03  # measured 0.52 -> 0.57
+
+
 def test_shadow_settings_are_validated_by_name() -> None:
     for field, bad in (("shadow_gain_min", 0.0), ("shadow_gain_max", 1.0), ("shadow_gain_max", 0.2),
                        ("shadow_win_px", 4), ("shadow_ncc_min", 1.5), ("shadow_gain_vs_shift", 0.0)):
@@ -399,6 +458,9 @@ def test_fragment_settings_are_validated_by_name() -> None:
                        ("merge_flow_rel", -0.1), ("merge_min_contrast", float("inf"))):
         with pytest.raises(ValueError, match=f"DetectConfig.{field}"):
             DetectConfig(**{field: bad})
+    for bad in (0, 2.5, True):
+        with pytest.raises(ValueError, match="DetectConfig.refine_max_baseline"):
+            DetectConfig(refine_max_baseline=bad)
 
 
 

@@ -146,6 +146,11 @@ class DetectConfig:
     # 0.61 -> 0.63, orbit -0.25 -> -0.27 / -0.07 -> 0.07, occlusion 0.12 -> 0.10 / -0.03 ->
     # 0.01, busy about unchanged; egtest01 IoU 0.64 unchanged. inf: never.
     refine_fit_speed_px: float = 1.5
+    # A slower blob is differenced against an older frame, far enough back (up to this many
+    # frames) for it to have moved refine_fit_speed_px, and fitted when it has: a car at
+    # 1 px/frame shows 1 px strips against the last frame, mostly lost to the misregistration
+    # allowance, but its silhouette against the one before. 1: the last frame only.
+    refine_max_baseline: int = 1
     # Search margin beyond the hull (plus half its size): larger finds bland vehicles' ends.
     refine_margin_px: float = 4.0
     # Smallest grey-level change that counts as motion: lower grows into noise and parallax.
@@ -218,6 +223,8 @@ class DetectConfig:
         _positive(self, "eps_px", "min_size_px", "confirm_hits", "max_misses", "match_dist_px")
         _require(self, "min_points", self.min_points >= 1, ">= 1")
         _require(self, "refine_max_points", self.refine_max_points >= 0, ">= 0")
+        _require(self, "refine_max_baseline", type(self.refine_max_baseline) is int and self.refine_max_baseline >= 1,
+                 "an int >= 1")
         for n in ("flow_weight", "pad_px", "border_margin_px", "refine_margin_px", "refine_diff_min", "refine_misreg_px",
                   "refine_fit_speed_px"):
             _require(self, n, getattr(self, n) >= 0, ">= 0")

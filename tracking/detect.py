@@ -8,9 +8,10 @@ flukes of false matches and motion-estimation errors.
 On top of the paper, each measured with ``python -m bench.detect``: DBSCAN clusters position
 plus weighted residual flow, so vehicles passing each other separate; sparse corner hulls are
 grown to the motion-compensated frame difference (:func:`refine_box`), since a vehicle's few
-corners cover only part of its silhouette, and the boxes of vehicles fast enough to show their
-whole silhouette there are fitted to it, since a padded corner hull is neither the vehicle's
-size nor centred on it; the two ends of a bland vehicle (a black car, a
+corners cover only part of its silhouette, and the boxes of vehicles that moved far enough to
+show their whole silhouette there are fitted to it, since a padded corner hull is neither the
+vehicle's size nor centred on it (a slow vehicle against an older frame, which the pipeline
+keeps for it); the two ends of a bland vehicle (a black car, a
 truck's box: corners only at the ends) are joined when they move alike, along that motion, with
 the vehicle's shade between them rather than the road's (:func:`_merge_fragments`); corners
 on a moving cast shadow (the ground's texture under a gain) are left out of boxes
@@ -22,6 +23,7 @@ bridging single-frame dropouts.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, replace
 
 import cv2
@@ -242,7 +244,7 @@ def shadow_at(
 def _grow_or_fit(boxes: np.ndarray, flows: np.ndarray, blobs: np.ndarray, owner: np.ndarray,
                  cores: np.ndarray, fit: np.ndarray) -> np.ndarray:
     """Each (m, 4) box against the moving blobs (image xyxy, ``owner`` = which box's window
-    each came from) that touch it, given its (m, 2) residual flow:
+    each came from) that touch it, given its (m, 2) residual flow over the baseline:
 
     * grown (``fit`` False): the box takes in those blobs, then its trailing side is pulled in
       by the flow, never inside the box itself;
@@ -302,6 +304,7 @@ def refine_boxes(
     h_prev_to_cur: np.ndarray,
     config: DetectConfig,
     core_xyxy_px: np.ndarray | None = None,
+    history: Sequence[tuple[np.ndarray, np.ndarray]] = (),
 ) -> np.ndarray:
     """:func:`refine_box` for (m, 4) boxes, their (m, 2) flows and (m, 4) cores at once: (m, 4) boxes.
 
@@ -310,9 +313,21 @@ def refine_boxes(
     with a one-pixel mirrored rim (what a lone window's gradients see at its edges), so one
     pass of the difference, shadow and blob maps over the canvas gives every window its own
     result: a few dozen array operations a frame rather than a few dozen per box.
+
+    ``history`` holds older frames, (grey, H older→cur) for 2, 3, ... frames back: a blob too
+    slow to move ``refine_fit_speed_px`` since the last frame is differenced against the most
+    recent one it has moved that far since (at most ``refine_max_baseline`` back), with its
+    flow scaled to that baseline, and fitted when it has moved that far.
     """
     boxes = np.asarray(xyxy_px, float).reshape(-1, 4)
-    flows = np.asarray(flow_px, float).reshape(-1, 2)
+    sources = [(grey_prev, h_prev_to_cur), *history[: config.refine_max_baseline - 1]]
+    speed = np.hypot(*np.asarray(flow_px, float).reshape(-1, 2).T)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        need = np.ceil(config.refine_fit_speed_px / speed)  # frames back to have moved that far
+    base = np.clip(np.nan_to_num(need, nan=1.0, posinf=len(sources)), 1, len(sources)).astype(np.intp)
+    if not np.isfinite(config.refine_fit_speed_px):
+        base[:] = 1  # never fitted: the last frame, as growing always was
+    flows = np.asarray(flow_px, float).reshape(-1, 2) * base[:, None]
     cores = boxes if core_xyxy_px is None else np.asarray(core_xyxy_px, float).reshape(-1, 4)
     out = boxes.copy()
     rois = [_roi(b, _refine_margin(b, config), grey_cur.shape) for b in boxes]
@@ -328,7 +343,8 @@ def refine_boxes(
     for t, (i, (ox, oy), (w, h)) in enumerate(zip(use, at, sizes)):
         rx0, ry0 = rois[i][:2]
         shift = np.array([[1.0, 0.0, -rx0], [0.0, 1.0, -ry0], [0.0, 0.0, 1.0]])
-        warped = cv2.warpPerspective(grey_prev, shift @ h_prev_to_cur, (w, h),
+        src, h_src = sources[base[i] - 1]
+        warped = cv2.warpPerspective(src, shift @ h_src, (w, h),
                                      flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
         rim = (1, 1, 1, 1, cv2.BORDER_REFLECT_101)
         cur_c[oy - 1:oy + h + 1, ox - 1:ox + w + 1] = cv2.copyMakeBorder(grey_cur[ry0:ry0 + h, rx0:rx0 + w], *rim)
@@ -349,7 +365,7 @@ def refine_boxes(
     owner = tile[stats[:, 1], stats[:, 0]]  # a blob never leaves its tile: zeros lie between
     origin = np.array([(rois[i][0] - ox, rois[i][1] - oy) for i, (ox, oy) in zip(use, at)], float).reshape(-1, 2)
     blobs = np.hstack([stats[:, :2] + origin[owner], stats[:, :2] + stats[:, 2:4] + origin[owner]])
-    fit = np.hypot(flows[:, 0], flows[:, 1]) >= config.refine_fit_speed_px
+    fit = speed * base >= config.refine_fit_speed_px
     u = np.asarray(use, np.intp)
     out[u] = _grow_or_fit(boxes[u], flows[u], blobs, owner, cores[u], fit[u])
     return out
@@ -363,6 +379,7 @@ def refine_box(
     h_prev_to_cur: np.ndarray,
     config: DetectConfig,
     core_xyxy_px: np.ndarray | None = None,
+    history: Sequence[tuple[np.ndarray, np.ndarray]] = (),
 ) -> np.ndarray:
     """Grow or fit a corner hull to the moving silhouette seen in the motion-compensated difference.
 
@@ -373,15 +390,18 @@ def refine_box(
     With ``shadow``, changed pixels that :func:`shadow_maps` calls a moving cast shadow are left
     out: the shadow moves with the vehicle, but is not part of it.
     The difference holds the vehicle both where it is and where it was, so the trailing side is
-    pulled in by the blob's residual flow. A blob moving slower than ``refine_fit_speed_px``
-    shows only strips at its ends, so its box only grows: the hull takes in the difference blobs
-    that touch it, and the pull never goes inside the hull. A faster one shows its whole
-    silhouette, so its box is fitted: the touching blobs and ``core_xyxy_px`` (the corners'
-    own extent, default the hull), the hull's padding not kept. Returns ``xyxy_px``.
+    pulled in by the blob's residual flow over the two frames' interval. A blob that moved less
+    than ``refine_fit_speed_px`` in that interval shows only strips at its ends, so its box only
+    grows: the hull takes in the difference blobs that touch it, and the pull never goes inside
+    the hull. One that moved more shows its whole silhouette, so its box is fitted: the touching
+    blobs and ``core_xyxy_px`` (the corners' own extent, default the hull), the hull's padding
+    not kept. The interval is one frame, or for a slow blob the shortest that ``history``
+    ((grey, H older→cur) for 2, 3, ... frames back; ``refine_max_baseline`` at most) offers for
+    it to have moved that far. Returns ``xyxy_px``.
     """
     core = None if core_xyxy_px is None else np.asarray(core_xyxy_px, float)[None]
     return refine_boxes(np.asarray(xyxy_px, float)[None], np.asarray(flow_px, float)[None], grey_prev, grey_cur,
-                        h_prev_to_cur, config, core)[0]
+                        h_prev_to_cur, config, core, history)[0]
 
 
 def _exit_distance(half_wh: np.ndarray, u: np.ndarray) -> np.ndarray:
@@ -537,6 +557,7 @@ def cluster_outliers(
     config: DetectConfig,
     image_size: tuple[int, int],
     frames: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
+    history: Sequence[tuple[np.ndarray, np.ndarray]] = (),
 ) -> Detections:
     """DBSCAN on outlier corners → filtered boxes.
 
@@ -583,10 +604,12 @@ def cluster_outliers(
     use = np.flatnonzero(clustered & (~on_shadow | (n_off_shadow[np.maximum(labels, 0)] == 0)))
     lo, hi, mean_flow, n_used = _cluster_extents(labels, use, pts, flow, n_clusters)  # each cluster keeps a corner
     hulls = np.hstack([np.maximum(lo - config.pad_px, 0.0), np.minimum(hi + config.pad_px, (w, h))])
-    fast = np.hypot(mean_flow[:, 0], mean_flow[:, 1]) >= config.refine_fit_speed_px
+    reach = min(config.refine_max_baseline, len(history) + 1)  # how far back a blob may be differenced
+    fast = np.hypot(mean_flow[:, 0], mean_flow[:, 1]) * reach >= config.refine_fit_speed_px
     refine = ((n_used <= config.refine_max_points) | fast) if frames is not None and config.refine else np.zeros(n_clusters, bool)
     if refine.any():
-        hulls[refine] = refine_boxes(hulls[refine], mean_flow[refine], *frames, config, np.hstack([lo, hi])[refine])
+        hulls[refine] = refine_boxes(hulls[refine], mean_flow[refine], *frames, config, np.hstack([lo, hi])[refine],
+                                     history)
     x0, y0, x1, y1 = hulls.T
     bw, bh = x1 - x0, y1 - y0
     kept = ((x0 >= m) & (y0 >= m) & (x1 <= w - m) & (y1 <= h - m)
@@ -605,17 +628,20 @@ def detect_moving(
     image_size: tuple[int, int],
     grey_prev: np.ndarray | None = None,
     grey_cur: np.ndarray | None = None,
+    history: Sequence[tuple[np.ndarray, np.ndarray]] = (),
 ) -> Detections:
     """Cluster a motion estimate's outliers at their current positions (none without ``H``).
 
-    With both grey images, boxes are refined by :func:`refine_box` (when ``config.refine``).
+    With both grey images, boxes are refined by :func:`refine_box` (when ``config.refine``);
+    ``history`` (older frames with their homographies to ``grey_cur``, see
+    :func:`refine_boxes`) lets slow blobs be fitted too.
     """
     if motion.H is None or not motion.outlier_mask.any():
         return _empty()
     p0 = motion.points_prev_px[motion.outlier_mask]
     p1 = motion.points_cur_px[motion.outlier_mask]
     frames = None if grey_prev is None or grey_cur is None else (grey_prev, grey_cur, motion.H)
-    return cluster_outliers(p1, p1 - apply_homography(motion.H, p0), config, image_size, frames)
+    return cluster_outliers(p1, p1 - apply_homography(motion.H, p0), config, image_size, frames, history)
 
 
 @dataclass(frozen=True, slots=True)

@@ -94,6 +94,9 @@ class Pipeline:
         self._last_h: np.ndarray | None = None
         self._last_dt_ns: int | None = None
         self._candidates = CandidateSet()
+        # Frames before the previous one, each with its homography to the previous frame:
+        # what slow blobs' boxes are fitted against (DetectConfig.refine_max_baseline).
+        self._older: tuple[tuple[np.ndarray, np.ndarray], ...] = ()
         self._pool = ModelPool(self.config.learning) if self.config.learning is not None else None
         self._pending: tuple[StepResult, np.ndarray, tuple[Track, ...], tuple[Track, ...]] | None = None  # owed a learn
 
@@ -126,13 +129,17 @@ class Pipeline:
         size = (grey.shape[1], grey.shape[0])
         motion = None
         blobs = _empty()
+        history: tuple[tuple[np.ndarray, np.ndarray], ...] = ()
         t1 = t0
         if self._prev_grey is not None:
             seed = prior if prior is not None else self._motion_seed(frame.t_ns)
             motion = estimate_motion(self._prev_grey, grey, self.config.motion, seed)
             t1 = self._clock()
-            blobs = detect_moving(motion, self.config.detect, size, self._prev_grey, grey)
+            history = () if motion.H is None else tuple((g, motion.H @ h_g) for g, h_g in self._older)
+            blobs = detect_moving(motion, self.config.detect, size, self._prev_grey, grey, history)
         h = motion.H if motion is not None else None
+        keep = self.config.detect.refine_max_baseline - 1
+        self._older = () if h is None or keep == 0 else ((self._prev_grey, h), *history)[:keep]
         self._candidates, detections = update_persistence(self._candidates, blobs, h, self.config.detect)
         t2 = self._clock()
         dt_s = 0.0 if self._prev_t_ns is None else max(frame.t_ns - self._prev_t_ns, 0) * 1e-9
