@@ -280,3 +280,23 @@ def test_a_scans_unconfirmed_restoration_can_still_be_claimed_unless_its_id_is_t
         assert pool.claim(paste(bg, (the_car, real)))(box(the_car, real), None, taken) == claimed
         assert 1 in pool.models and not pool.lost
         assert (1 in pool._probation) == (claimed is None)  # taken over: no restoration to undo
+
+
+def test_what_a_full_frame_scan_restores_stays_off_the_live_tracks() -> None:
+    """The hit is the average of the accepted windows around the nearest; windows on a live
+    track's vehicle are not candidates, and neither may the average reach into it."""
+    rng = np.random.default_rng(2)
+    bg = ground(rng)
+    the_car = car(rng)
+    back = (110, 105)
+    frame = paste(bg, (the_car, back))
+    truth = box(the_car, back)
+    bar = ReacquireConfig().live_iou
+    restored = 0
+    for dx in np.linspace(0.5, 1.1, 13) * truth[2]:  # a live track beside the car, overlapping it less and less
+        live = truth + [dx, 0.0, 0.0, 0.0]
+        pool = _lost_car_pool(LearningConfig(), np.random.default_rng(2), bg, the_car)
+        for _, hit in pool.recapture(frame, (_track(7, live),)):
+            restored += 1
+            assert float(iou_matrix(hit[None], live[None])[0, 0]) < bar
+    assert restored >= 3  # where the live track leaves room, the car is still found

@@ -110,6 +110,11 @@ class LostTarget:
         return bool(dist <= config.reach_base_boxes + config.max_speed_boxes_s * self.unseen_s)
 
 
+def _on_live(live_xywh_px: np.ndarray, box_xywh_px: np.ndarray, bar: float) -> bool:
+    """Does the box overlap one of the live tracks' boxes by IoU >= ``bar``?"""
+    return bool(len(live_xywh_px)) and float(iou_with(live_xywh_px, box_xywh_px).max()) >= bar
+
+
 class ModelPool:
     """One :class:`TargetModel` per confirmed track, and the lost ones awaiting re-capture."""
 
@@ -275,13 +280,14 @@ class ModelPool:
             # Of the windows the cascade accepted, the one nearest to where the target should be
             # (not the most similar: among look-alikes that is any of them), off the live tracks.
             cand = res.windows.xywh_px[res.nn_ok].astype(float)
-            ok = [i for i, b in enumerate(cand) if lt.reachable(b, rc)
-                  and not (len(live) and float(iou_with(live, b).max()) >= rc.live_iou)]
+            ok = [i for i, b in enumerate(cand) if lt.reachable(b, rc) and not _on_live(live, b, rc.live_iou)]
             if not ok:
                 continue
             best = min(ok, key=lambda i: (lt.distance_boxes(cand[i]), i))
             near = iou_with(cand, cand[best]) >= lt.model.config.nn.merge_iou  # as detect averages
             box = cand[near].mean(axis=0)
+            if _on_live(live, box, rc.live_iou):
+                continue  # the average of the group reaches into a live track: that track's vehicle
             # The whole frame offers chance look-alikes: the box restored must look like the
             # target beyond the tracking bar. Only the nearest group is judged; trying the next
             # ones as well gave more chances to a chance match (more phantoms, measured).
