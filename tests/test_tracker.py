@@ -228,6 +228,28 @@ def test_search_seam_feeds_coasting_tracks() -> None:
     assert [(t.state, t.searched, t.misses) for t in out] == [(C, True, 0), (K, False, 1)]
 
 
+@pytest.mark.parametrize("exclusive", [0.3, None])
+def test_a_search_that_finds_another_tracks_vehicle_is_refused(exclusive: float | None) -> None:
+    """Two cars side by side, undetected for a frame: car 1's search finds car 2 (a look-alike)
+    where car 2's track is predicted. Refused, car 1's track coasts and both keep their IDs;
+    taken, the two tracks are duplicates and car 2's is dropped."""
+
+    def search(t: Track) -> tuple[float, float, float, float] | None:
+        return (130.0, 100.0, 20.0, 20.0) if t.id == 1 else None  # both searches see car 2
+
+    trk = Tracker(TrackerConfig(search_exclusive_iou=exclusive))
+    for _ in range(3):
+        trk.update(dets((100, 100, 20, 20), (130, 100, 20, 20)), None, DT, SIZE, search=search)
+    out = {t.id: t for t in trk.update(dets(), None, DT, SIZE, search=search)}
+    if exclusive is not None:
+        assert sorted(out) == [1, 2]
+        assert (out[1].state, out[1].searched, out[1].xywh_px[0]) == (K, False, pytest.approx(100.0, abs=0.5))
+        assert (out[2].state, out[2].searched) == (K, False)
+    else:
+        assert sorted(out) == [1] and out[1].searched and out[1].measured_xywh_px == (130.0, 100.0, 20.0, 20.0)
+        assert [t.id for t in trk.dropped] == [2]
+
+
 def _cv_run(frame_steps: list[int], h_known: bool = True, seed: int = 0, near_gate: float = 1.0) -> tuple[list, list]:
     """A car moving at (3, 1) px/frame over the ground under an unsteady camera pan.
 
@@ -307,6 +329,8 @@ def test_bad_dt_is_refused() -> None:
     (TrackerConfig, "max_heading_deg", -1.0, "in [0, 180]"),
     (TrackerConfig, "heading_min_speed_px", float("inf"), "a finite number >= 0"),
     (TrackerConfig, "contain_fragments", 1, "a bool"),
+    (TrackerConfig, "search_exclusive_iou", 0.0, "None or in (0, 1]"),
+    (TrackerConfig, "search_exclusive_iou", 1.5, "None or in (0, 1]"),
     (TrackerConfig, "share_min_frames", 51, "None or an int in [1, share_window_frames=50]"),
     (TrackerConfig, "share_min_frames", 0, "None or an int in [1, share_window_frames=50]"),
     (AssociationConfig, "overlap_th", 1.0, "in (0, 1)"),

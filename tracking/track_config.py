@@ -154,6 +154,17 @@ class TrackerConfig:
     # the one a detection measured (else the older) stays, the other is dropped (not lost).
     # Lower merges neighbours in a tight convoy; > 1 disables (the paper has no such rule).
     duplicate_containment: float = 0.7
+    # A search's find (the cascade's, or median flow's) overlapping another confirmed track's
+    # predicted box by at least this IoU is refused and the track coasts: it found the other
+    # track's vehicle, a look-alike passing close, and taking it would make the two duplicates
+    # and drop one. egtest01, full system with DetectConfig.refine_max_baseline 3: undetected
+    # for a few frames, the annotated car's track searched onto the look-alike beside it at
+    # frame 1363 and took over from that car's track, then lost it (recall 0.29 -> 1.00 with
+    # this at 0.3, IoU 0.53 -> 0.64). Seeds 0 / 1 of bench.track's clips, off -> 0.3: MOTA
+    # busy 0.15 -> 0.12 / 0.02 -> 0.02, occlusion 0.15 -> 0.15 / -0.07 -> 0.05, the rest
+    # unchanged. Refusing only a find nearer the other track's prediction than its own kept
+    # egtest01's failure (0.29). 0.5 refused too little to change any of these. None: never.
+    search_exclusive_iou: float | None = 0.3
     association: AssociationConfig = field(default_factory=AssociationConfig)
     kalman: KalmanConfig = field(default_factory=KalmanConfig)
 
@@ -178,6 +189,8 @@ class TrackerConfig:
         _require(self, "duplicate_containment", _finite(self.duplicate_containment) and self.duplicate_containment > 0,
                  "a finite number > 0 (> 1 disables)")
         _require(self, "contain_fragments", isinstance(self.contain_fragments, bool), "a bool")
+        _require(self, "search_exclusive_iou", self.search_exclusive_iou is None or (
+                 _finite(self.search_exclusive_iou) and 0 < self.search_exclusive_iou <= 1), "None or in (0, 1]")
         _require(self, "max_heading_deg", _finite(self.max_heading_deg) and 0 <= self.max_heading_deg <= 180,
                  "in [0, 180]")
         _require(self, "heading_min_speed_px", _finite(self.heading_min_speed_px) and self.heading_min_speed_px >= 0,

@@ -22,7 +22,7 @@ from typing import Callable, Iterator
 import numpy as np
 
 from tracking.association import TrackAction, associate
-from tracking.geometry import intersection_area, moves_against, shift_to_contain
+from tracking.geometry import intersection_area, iou_matrix, moves_against, shift_to_contain
 from tracking.kalman import BoxFilter
 from tracking.track_config import TrackerConfig
 from tracking.types import Detections
@@ -222,10 +222,11 @@ class Tracker:
         det_flow = (np.full((len(det), 2), np.nan) if detections.flow_px is None
                     else np.asarray(detections.flow_px, float).reshape(-1, 2))
         boxes = np.array([e.filt.xywh_px for e in self._entries]).reshape(-1, 4)
+        tentative = np.array([e.state is TrackState.TENTATIVE for e in self._entries], bool)
         assoc = associate(det, boxes, cfg.association)
 
         live, removed, dropped = [], [], []
-        for e, act, j in zip(self._entries, assoc.track_action, assoc.track_det):
+        for i, (e, act, j) in enumerate(zip(self._entries, assoc.track_action, assoc.track_det)):
             e.action, e.searched = TrackAction(act), False
             box = det[j] if e.action in _MEASURING else None
             if box is not None and e.travel_v is not None and moves_against(
@@ -239,6 +240,14 @@ class Tracker:
                 box, e.filt.xywh_px, cfg.association.resize_max_area_ratio)))
             if (box is None or part) and search is not None and e.state is not TrackState.TENTATIVE:
                 found = search(e.view(win))
+                if found is not None and cfg.search_exclusive_iou is not None and len(boxes) > 1:
+                    # Where another confirmed track is predicted, the find is that track's
+                    # vehicle (a look-alike passing close); taken, the two would be duplicates
+                    # and one of them dropped.
+                    others = boxes[(np.arange(len(boxes)) != i) & ~tentative]
+                    if len(others) and iou_matrix(np.asarray(found, float).reshape(1, 4), others).max() >= (
+                            cfg.search_exclusive_iou):
+                        found = None
                 if found is not None:
                     box, e.searched = np.asarray(found, float).reshape(4), True
             if part and not e.searched and cfg.contain_fragments:
