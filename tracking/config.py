@@ -150,7 +150,15 @@ class DetectConfig:
     # frames) for it to have moved refine_fit_speed_px, and fitted when it has: a car at
     # 1 px/frame shows 1 px strips against the last frame, mostly lost to the misregistration
     # allowance, but its silhouette against the one before. 1: the last frame only.
-    refine_max_baseline: int = 1
+    # Detections' median IoU with the truth (as above), 1 -> 3: busy 0.51 -> 0.58, orbit 0.55
+    # -> 0.64, out-of-view 0.65 -> 0.66, pan-convoy and occlusion unchanged. Full system (with
+    # TrackerConfig.search_exclusive_iou, which it needed on egtest01), seeds 0 / 1, 1 -> 3:
+    # MOTA busy -0.11 -> 0.12 / -0.28 -> 0.02, orbit -0.17 -> 0.11 / 0.07 -> 0.36, occlusion
+    # 0.12 -> 0.15 / 0.02 -> 0.05, out-of-view 0.87 -> 0.85 / 0.79 -> 0.81, pan-convoy about
+    # unchanged; ten runs MOTA summed 2.66 -> 3.80, IDF1 5.19 -> 5.69; egtest01 unchanged
+    # (recall 1.00, IoU 0.64), truck4 IoU 0.42 -> 0.39. 2 gives about the same. Each frame
+    # kept is 0.3 MB at 640x480; busy's detection costs ~2x (more blobs refined).
+    refine_max_baseline: int = 3
     # Search margin beyond the hull (plus half its size): larger finds bland vehicles' ends.
     refine_margin_px: float = 4.0
     # Smallest grey-level change that counts as motion: lower grows into noise and parallax.
