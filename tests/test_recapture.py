@@ -67,11 +67,18 @@ def test_restore_refuses_a_live_id() -> None:
 def test_a_searched_sliver_inside_a_detected_track_is_dropped_as_a_duplicate() -> None:
     trk = Tracker(TrackerConfig(confirm_hits=1, window_frames=1), ids=itertools.count(1))
     trk.update(_dets((100, 100, 40, 20), (100, 130, 30, 8)), np.eye(3), 0.04, (640, 480))
-    # Frame 2: the big car is detected; the sliver's search locks onto the car's top edge.
+    # Frame 2: the big car is detected; the sliver's search locks onto the car's top edge
+    # (IoU 0.18 with the car's track: under search_exclusive_iou, so the find is taken).
     out = trk.update(_dets((100, 100, 40, 20)), np.eye(3), 0.04, (640, 480),
-                     search=lambda t: np.array([104, 102, 30, 8.0]) if t.id == 2 else None)
+                     search=lambda t: np.array([104, 102, 24, 6.0]) if t.id == 2 else None)
     assert [t.id for t in out] == [1]
     assert [t.id for t in trk.dropped] == [2] and trk.removed == ()
+    # A find overlapping the car's track by more is refused: the sliver coasts where it was.
+    trk3 = Tracker(TrackerConfig(confirm_hits=1, window_frames=1), ids=itertools.count(1))
+    trk3.update(_dets((100, 100, 40, 20), (100, 130, 30, 8)), np.eye(3), 0.04, (640, 480))
+    out = trk3.update(_dets((100, 100, 40, 20)), np.eye(3), 0.04, (640, 480),
+                      search=lambda t: np.array([104, 102, 30, 8.0]) if t.id == 2 else None)
+    assert [(t.id, t.searched) for t in out] == [(1, False), (2, False)] and trk3.dropped == ()
     # Side by side (a convoy) they are not duplicates.
     trk2 = Tracker(TrackerConfig(confirm_hits=1, window_frames=1), ids=itertools.count(1))
     trk2.update(_dets((100, 100, 40, 20), (145, 100, 40, 20)), np.eye(3), 0.04, (640, 480))
