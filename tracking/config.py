@@ -157,7 +157,8 @@ class DetectConfig:
     # 0.12 -> 0.15 / 0.02 -> 0.05, out-of-view 0.87 -> 0.85 / 0.79 -> 0.81, pan-convoy about
     # unchanged; ten runs MOTA summed 2.66 -> 3.80, IDF1 5.19 -> 5.69; egtest01 unchanged
     # (recall 1.00, IoU 0.64), truck4 IoU 0.42 -> 0.39. 2 gives about the same. Each frame
-    # kept is 0.3 MB at 640x480; busy's detection costs ~2x (more blobs refined).
+    # kept is 0.3 MB at 640x480; bench.detect's detection stage, busy 8.6 -> 12.4 ms/frame
+    # median (its ~30 slow cars are refined now), the other scenarios within 0.7 ms.
     refine_max_baseline: int = 3
     # Search margin beyond the hull (plus half its size): larger finds bland vehicles' ends.
     refine_margin_px: float = 4.0
