@@ -139,6 +139,7 @@ def shadow_maps(
 
 
 def _shadow_inputs(cur: np.ndarray, warped: np.ndarray, changed: np.ndarray, config: DetectConfig):
+    """The per-pixel maps :func:`_shadow_window` sums: grey levels, changed mask, mean gradients, gain."""
     c = cur.astype(np.float32)
     w = warped.astype(np.float32)
     m = changed.astype(np.float32)
@@ -161,8 +162,8 @@ def shadow_pixels(cur: np.ndarray, warped: np.ndarray, changed: np.ndarray, conf
 
     Only changed pixels enter the test's window sums and only the changed pixels in a shadow's
     gain can be marked, a few percent of a refinement canvas, so the sums are taken over the
-    changed pixels around each such pixel, not as box filters over whole maps (float64 sums,
-    so a window's figures may differ from the maps' float32 ones in the last digits).
+    changed pixels around each such pixel (one sparse product), not as box filters over
+    whole maps; float32 sums as theirs, the test's differences then in float64.
     """
     out = np.zeros(changed.shape, bool)
     ys, xs = np.nonzero(changed)
