@@ -91,26 +91,6 @@ def _shadow_window(c: np.ndarray, w: np.ndarray, m: np.ndarray, gx: np.ndarray, 
     return ok & (ncc >= config.shadow_ncc_min) & (share >= 0.5) & (res_gain <= config.shadow_gain_vs_shift * res_shift)
 
 
-def _box_sums(win_px: int, at: np.ndarray | None = None):
-    """``sums`` for :func:`_shadow_window` over maps: unnormalised ``win_px`` box filters, four
-    maps to a call (one pass over a four-channel image costs about half of four), read at the
-    flat indices ``at`` only (None: everywhere)."""
-    k = (win_px, win_px)
-
-    def sums(maps: list[np.ndarray]) -> list[np.ndarray]:
-        out: list[np.ndarray] = []
-        for i in range(0, len(maps), 4):
-            group = maps[i:i + 4]
-            s = cv2.boxFilter(cv2.merge(group) if len(group) > 1 else group[0], cv2.CV_32F, k,
-                              normalize=False, borderType=cv2.BORDER_CONSTANT).reshape(-1, len(group))
-            if at is not None:
-                s = s[at]
-            out += [s[:, j] if at is not None else s[:, j].reshape(maps[0].shape) for j in range(len(group))]
-        return out
-
-    return sums
-
-
 def _in_gain(c: np.ndarray, w: np.ndarray, config: DetectConfig) -> np.ndarray:
     """Pixels whose change is a shadow's gain: darkened within the range, or brightened by its inverse."""
     gain = (c + 1.0) / (w + 1.0)
@@ -133,20 +113,20 @@ def shadow_maps(
     that are themselves a shadow's gain (what a box may not grow into). A window with fewer
     than ``shadow_win_px`` changed pixels, or flat on either side, is not called a shadow.
     """
-    c, w, m, gx, gy, in_gain = _shadow_inputs(cur, warped, changed, config)
-    window = _shadow_window(c, w, m, gx, gy, in_gain, _box_sums(config.shadow_win_px), config)
-    return window, changed & in_gain & window
-
-
-def _shadow_inputs(cur: np.ndarray, warped: np.ndarray, changed: np.ndarray, config: DetectConfig):
-    """The per-pixel maps :func:`_shadow_window` sums: grey levels, changed mask, mean gradients, gain."""
     c = cur.astype(np.float32)
     w = warped.astype(np.float32)
     m = changed.astype(np.float32)
+    in_gain = _in_gain(c, w, config)
     mean = 0.5 * (c + w)
     gx = cv2.Sobel(mean, cv2.CV_32F, 1, 0, ksize=1, scale=0.5)
     gy = cv2.Sobel(mean, cv2.CV_32F, 0, 1, ksize=1, scale=0.5)
-    return c, w, m, gx, gy, _in_gain(c, w, config)
+    k = (config.shadow_win_px, config.shadow_win_px)
+
+    def sums(maps: list[np.ndarray]) -> list[np.ndarray]:
+        return [cv2.boxFilter(a, cv2.CV_32F, k, normalize=False, borderType=cv2.BORDER_CONSTANT) for a in maps]
+
+    window = _shadow_window(c, w, m, gx, gy, in_gain, sums, config)
+    return window, changed & in_gain & window
 
 
 def _reflect(i: np.ndarray, n: int) -> np.ndarray:
@@ -322,13 +302,14 @@ def refine_boxes(
     """
     boxes = np.asarray(xyxy_px, float).reshape(-1, 4)
     sources = [(grey_prev, h_prev_to_cur), *history[: config.refine_max_baseline - 1]]
-    speed = np.hypot(*np.asarray(flow_px, float).reshape(-1, 2).T)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        need = np.ceil(config.refine_fit_speed_px / speed)  # frames back to have moved that far
-    base = np.clip(np.nan_to_num(need, nan=1.0, posinf=len(sources)), 1, len(sources)).astype(np.intp)
-    if not np.isfinite(config.refine_fit_speed_px):
-        base[:] = 1  # never fitted: the last frame, as growing always was
-    flows = np.asarray(flow_px, float).reshape(-1, 2) * base[:, None]
+    flow = np.asarray(flow_px, float).reshape(-1, 2)
+    speed = np.hypot(flow[:, 0], flow[:, 1])
+    base = np.ones(len(flow), np.intp)  # frames back each blob is differenced against
+    if np.isfinite(config.refine_fit_speed_px):  # (inf: never fitted, the last frame as growing always was)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            need = np.ceil(config.refine_fit_speed_px / speed)  # to have moved that far
+        base = np.clip(np.nan_to_num(need, nan=1.0, posinf=len(sources)), 1, len(sources)).astype(np.intp)
+    flows = flow * base[:, None]
     cores = boxes if core_xyxy_px is None else np.asarray(core_xyxy_px, float).reshape(-1, 4)
     out = boxes.copy()
     rois = [_roi(b, _refine_margin(b, config), grey_cur.shape) for b in boxes]
