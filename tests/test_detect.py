@@ -453,9 +453,74 @@ def test_a_few_stray_corners_at_a_trucks_far_end_join_its_cab() -> None:
     np.testing.assert_array_equal(d.n_points, [6])
 
 
+def _outline(x0: float, y0: float, x1: float, y1: float, step: float = 6.0) -> np.ndarray:
+    """Corners round a textured vehicle's outline, ``step`` px apart: DBSCAN chains them."""
+    xs = np.arange(x0, x1 + 0.1, step)
+    ys = np.arange(y0, y1 + 0.1, step)
+    return np.vstack([np.column_stack([xs, np.full(len(xs), y0)]), np.column_stack([xs, np.full(len(xs), y1)]),
+                      np.column_stack([np.full(len(ys), x0), ys]), np.column_stack([np.full(len(ys), x1), ys])])
+
+
+def test_a_convoy_chained_by_dbscan_is_split_at_the_road_between_cars() -> None:
+    # Three cars 12 px apart along x: their corners are within eps_px of the next car's, so
+    # DBSCAN makes one cluster; the road between them parts it.
+    cars = [(100, 100, 124, 116), (136, 100, 160, 116), (172, 100, 196, 116)]
+    cur = _road([(c, 210.0) for c in cars])
+    pts = np.vstack([_outline(*c) for c in cars])
+    flow = np.tile(_FLOW, (len(pts), 1))
+    d = cluster_outliers(pts, flow, _NO_REFINE, (320, 240), (cur, cur, _EYE))
+    np.testing.assert_allclose(d.xywh_px[np.argsort(d.xywh_px[:, 0])], [(100, 100, 24, 16), (136, 100, 24, 16),
+                                                                          (172, 100, 24, 16)])
+    merged = cluster_outliers(pts, flow, replace(_NO_REFINE, split_convoys=False), (320, 240), (cur, cur, _EYE))
+    np.testing.assert_allclose(merged.xywh_px, [(100, 100, 96, 16)])
+
+
+def test_cars_side_by_side_are_split_across_the_motion() -> None:
+    # Two lanes, the cars level with each other and 10 px apart across the motion.
+    cars = [(100, 100, 130, 114), (100, 124, 130, 138)]
+    cur = _road([(c, 40.0) for c in cars])
+    pts = np.vstack([_outline(*c) for c in cars])
+    flow = np.tile(_FLOW, (len(pts), 1))
+    d = cluster_outliers(pts, flow, _NO_REFINE, (320, 240), (cur, cur, _EYE))
+    np.testing.assert_allclose(d.xywh_px[np.argsort(d.xywh_px[:, 1])], [(100, 100, 30, 14), (100, 124, 30, 14)])
+
+
+def test_one_car_whose_body_is_the_roads_shade_is_not_split() -> None:
+    # Corners only at the two ends, 24 px of body between them as grey as the road, but the
+    # body's far half is in its own shade: not ground from side to side.
+    car = (100, 100, 140, 118)
+    cur = _road([(car, 120.0), ((108, 109, 132, 118), 70.0)])
+    pts = np.vstack([_outline(100, 100, 106, 118, 3.0), _outline(134, 100, 140, 118, 3.0)])
+    flow = np.tile(_FLOW, (len(pts), 1))
+    cfg = replace(_NO_REFINE, merge_fragments=False)
+    assert len(cluster_outliers(pts, flow, replace(cfg, eps_px=30.0), (320, 240), (cur, cur, _EYE))) == 1
+    # The same corners over a flat road between the ends are two vehicles.
+    flat = _road([((100, 100, 106, 118), 210.0), ((134, 100, 140, 118), 210.0)])
+    assert len(cluster_outliers(pts, flow, replace(cfg, eps_px=30.0), (320, 240), (flat, flat, _EYE))) == 2
+
+
+def test_the_spanning_tree_is_minimal_and_rooted() -> None:
+    import scipy.sparse.csgraph
+
+    from tracking.detect import _spanning_tree
+
+    rng = np.random.default_rng(5)
+    for n in (2, 7, 40):
+        pts = rng.uniform(0, 100, (n, 2))
+        order, parent, length = _spanning_tree(pts)
+        dist = np.sqrt(((pts[:, None] - pts[None]) ** 2).sum(axis=2))
+        assert length.sum() == pytest.approx(scipy.sparse.csgraph.minimum_spanning_tree(dist).sum())
+        assert sorted(order) == list(range(n)) and parent[order[0]] == -1
+        seen = {int(order[0])}
+        for v in order[1:]:  # each point joins a point already in the tree, by the link's length
+            assert parent[v] in seen and length[v] == pytest.approx(dist[v, parent[v]])
+            seen.add(int(v))
+
+
 def test_fragment_settings_are_validated_by_name() -> None:
     for field, bad in (("merge_fragments", 1), ("merge_max_gap_px", -1.0), ("merge_flow_tol_px", float("nan")),
-                       ("merge_flow_rel", -0.1), ("merge_min_contrast", float("inf"))):
+                       ("merge_flow_rel", -0.1), ("merge_min_contrast", float("inf")), ("split_convoys", 0),
+                       ("split_min_gap_px", 0.0), ("split_min_ground_px", float("nan")), ("split_ground_tol", -0.1)):
         with pytest.raises(ValueError, match=f"DetectConfig.{field}"):
             DetectConfig(**{field: bad})
     for bad in (0, 2.5, True):

@@ -210,6 +210,34 @@ class DetectConfig:
     # the ground beyond each end: lower joins vehicles close to the road's shade (the red van of
     # out-of-view is 18 darker), higher keeps convoys apart more surely.
     merge_min_contrast: float = 15.0
+    # Split a cluster that holds several vehicles: DBSCAN chains a convoy's cars, or cars side by
+    # side, when their corners are nearer than eps_px across the road between them. A cluster is
+    # cut where its corners' spanning tree crosses a gap that is ground from side to side (like
+    # the ground beyond either side), leaving at least min_points corners a side; corners on
+    # moving shadows are left out of the judgement. Detection precision / recall (first 300
+    # frames, seeds 0 / 1), off -> on: pan-convoy 0.95 / 0.86 -> 0.96 / 0.87 and 0.97 / 0.87
+    # -> 0.97 / 0.89, occlusion 0.75 / 0.61 -> 0.77 / 0.65 and 0.74 / 0.64 -> 0.75 / 0.64,
+    # busy 0.77 / 0.56 -> 0.77 / 0.56 and 0.78 / 0.54 -> 0.79 / 0.55, orbit precision 0.752 ->
+    # 0.743 (seed 0: phantoms cut in two), out-of-view unchanged; egtest01 coverage and truck4
+    # unchanged. Full system, seeds 0-3, MOTA summed: pan-convoy 2.70 -> 2.99 (look-alike ID
+    # switches 18 -> 12), occlusion 0.17 -> 0.02 (a grey car cut from its neighbour keeps a box
+    # without its shaded side, which the shadow test takes for road, and its track follows
+    # it), orbit 0.85 -> 0.78, busy and out-of-view about unchanged. Costs ~2.5 ms/frame in
+    # occlusion, ~3.5 in busy (a spanning tree per cluster of 6+ corners). Off: clusters stay
+    # as DBSCAN and merge_fragments left them.
+    split_convoys: bool = True
+    # Shortest link between corners that may be cut: within one vehicle corners lie closer.
+    split_min_gap_px: float = 8.0
+    # Shortest stretch of ground that parts two vehicles: shorter splits vehicles at a window
+    # or a roof of the road's shade, longer keeps tight queues merged.
+    split_min_ground_px: float = 4.0
+    # Ground-like: within this share of the ground's grey level (relative, so a car's body a few
+    # levels off the road in dim light is still a car). Higher splits more vehicles whose body
+    # is near the road's shade, lower keeps more convoys over textured road merged; 0.16 is the
+    # loosest that kept egtest01's target whole (at 0.20 its car was cut in two, coverage 88.5
+    # -> 87.8 %; pan-convoy recall 0.87 / 0.89 -> 0.87 / 0.91, occlusion 0.65 / 0.65 -> 0.66
+    # / 0.67); at 0.30 occlusion's cars are cut (precision 0.77 -> 0.73).
+    split_ground_tol: float = 0.16
     # Drop boxes this close to the border: avoids half-visible targets and edge LK errors.
     border_margin_px: float = 10.0
     # Narrowest box side kept: lower keeps smaller targets, and more two-point noise.
@@ -238,6 +266,10 @@ class DetectConfig:
                   "refine_fit_speed_px"):
             _require(self, n, getattr(self, n) >= 0, ">= 0")
         _require(self, "merge_fragments", isinstance(self.merge_fragments, bool), "a bool")
+        _require(self, "split_convoys", isinstance(self.split_convoys, bool), "a bool")
+        for n in ("split_min_gap_px", "split_min_ground_px", "split_ground_tol"):
+            _require(self, n, isinstance(getattr(self, n), numbers.Real) and math.isfinite(getattr(self, n))
+                     and getattr(self, n) > 0, "a finite number > 0")
         for n in ("merge_max_gap_px", "merge_flow_tol_px", "merge_flow_rel", "merge_min_contrast"):
             _require(self, n, isinstance(getattr(self, n), numbers.Real) and math.isfinite(getattr(self, n)) and getattr(self, n) >= 0, "a finite number >= 0")
         _require(self, "shadow_gain_min", 0 < self.shadow_gain_min < 1, "in (0, 1)")

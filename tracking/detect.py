@@ -13,7 +13,9 @@ show their whole silhouette there are fitted to it, since a padded corner hull i
 vehicle's size nor centred on it (a slow vehicle against an older frame, which the pipeline
 keeps for it); the two ends of a bland vehicle (a black car, a
 truck's box: corners only at the ends) are joined when they move alike, along that motion, with
-the vehicle's shade between them rather than the road's (:func:`_merge_fragments`); corners
+the vehicle's shade between them rather than the road's (:func:`_merge_fragments`); a cluster
+that DBSCAN chained across several vehicles (a convoy, cars side by side) is cut where road
+runs between them from side to side (:func:`_split_convoys`); corners
 on a moving cast shadow (the ground's texture under a gain) are left out of boxes
 (:func:`shadow_at`), since a shadow moves with its vehicle but is not part of it; and a
 confirmed candidate missed for a frame or two is still reported at its carried box (``coast``),
@@ -404,6 +406,8 @@ def _masked_median(v: np.ndarray, valid: np.ndarray) -> tuple[np.ndarray, np.nda
 
 _GAP_STEPS, _SIDE_STEPS = 24, 16  # most samples along the gap, and along each stretch beyond
 _LINE_OFFSETS_PX = np.array([-1.5, 0.0, 1.5])  # three lines 1.5 px apart
+_BAND_LIKE_SHARE = 0.875  # of the samples across a band that must look like their ground
+_MAX_CUT_TRIES = 3  # longest links judged per cluster: a convoy's gap is among its longest
 
 
 def _gaps_are_object(grey: np.ndarray, a_xyxy: np.ndarray, b_xyxy: np.ndarray, config: DetectConfig) -> np.ndarray:
@@ -533,6 +537,166 @@ def _merge_fragments(labels: np.ndarray, pts: np.ndarray, flow: np.ndarray, grey
     return out
 
 
+def _band_ground_px(grey: np.ndarray, origin: np.ndarray, u: np.ndarray, gap0: float, gap1: float,
+                    back_a: float, ahead_b: float, half_width: float, config: DetectConfig) -> float:
+    """The longest stretch (px) of a gap that is ground from side to side. The gap runs along
+    ``origin`` + t ``u`` from t = ``gap0`` to ``gap1``, in a band ``half_width`` px either side
+    of that line, sampled on lines 1 px apart. Each line's ground is the median of its own
+    stretches beyond either end (from t = -(``back_a`` + 3) back and from ``ahead_b`` + 3 on, a
+    third of the gap long, 4-16 px). A step is ground when 7 in 8 of its samples are within
+    ``split_ground_tol`` (a share of the grey level) of their line's ground or a neighbour
+    line's (markings drift across lines). Across the whole band, not just on the line: two
+    cars of a convoy have road between them from side to side; a car whose roof is the road's
+    shade has windows, a shaded half or its outline somewhere across it."""
+    gap_len = gap1 - gap0
+    if gap_len < 2.0:
+        return 0.0
+    m = int(min(max(math.ceil(gap_len), 3), _GAP_STEPS))
+    k = int(min(max(math.floor(gap_len / 3.0), 4), _SIDE_STEPS))
+    steps = np.concatenate([gap0 + 0.5 + (gap_len - 1.0) * np.arange(m) / (m - 1),
+                            ahead_b + 3.0 + np.arange(k), -(back_a + 3.0 + np.arange(k))])
+    r = math.ceil(half_width)
+    across = np.arange(-r, r + 1, dtype=float)
+    x = origin[0] + steps[:, None] * u[0] - across[None] * u[1]
+    y = origin[1] + steps[:, None] * u[1] + across[None] * u[0]
+    h, w = grey.shape
+    ok = (x >= 0) & (x <= w - 1) & (y >= 0) & (y <= h - 1)
+    v = grey[np.rint(np.where(ok, y, 0)).astype(np.intp), np.rint(np.where(ok, x, 0)).astype(np.intp)].astype(float)
+    gap, gap_ok = v[:m], ok[:m]
+    n_lines = len(across)
+    # Each line's ground beyond b, then beyond a: (2, lines), NaN where under 3 samples.
+    ref, n_ref = _masked_median(v[m:].reshape(2, k, n_lines).transpose(0, 2, 1).reshape(2 * n_lines, k),
+                                ok[m:].reshape(2, k, n_lines).transpose(0, 2, 1).reshape(2 * n_lines, k))
+    ref = np.where(n_ref >= 3, ref, np.nan).reshape(2, n_lines)
+    padded = np.full((2, n_lines + 2), np.nan)
+    padded[:, 1:-1] = ref
+    # Like its own line's ground or a neighbour's (markings drift across lines 1 px apart).
+    with np.errstate(invalid="ignore"):
+        off = np.fmin(np.abs(gap[None] - ref[:, None]), np.fmin(np.abs(gap[None] - padded[:, None, :-2]),
+                                                               np.abs(gap[None] - padded[:, None, 2:])))
+        has = np.isfinite(off) & gap_ok[None]
+        near = (~has | (off <= config.split_ground_tol * ref[:, None])).all(axis=0)
+    judged = has.any(axis=0)
+    n_judged = judged.sum(axis=1)
+    # A lane marking drifting across the band is not a vehicle: 1 in 8 samples may differ.
+    like = (n_judged >= 3) & ((near & judged).sum(axis=1) >= _BAND_LIKE_SHARE * n_judged)
+    run = best = 0
+    for flag in like:
+        run = run + 1 if flag else 0
+        best = max(best, run)
+    return best * (gap_len - 1.0) / (m - 1)
+
+
+def _spanning_tree(pts: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Minimum spanning tree of (n, 2) points by Prim's algorithm from point 0, on the dense
+    distances (a few dozen corners: scipy's sparse routines cost more in checks than this in
+    work). Returns the order points joined, each one's parent (-1 for point 0) and the length
+    of its link to it (0 for point 0)."""
+    n = len(pts)
+    dist = np.sqrt(((pts[:, None] - pts[None]) ** 2).sum(axis=2))
+    parent = np.full(n, -1, np.intp)
+    length = np.zeros(n)
+    best = dist[0].copy()
+    via = np.zeros(n, np.intp)
+    done = np.zeros(n, bool)
+    done[0] = True
+    best[0] = np.inf
+    order = [0]
+    for _ in range(n - 1):
+        v = int(np.argmin(best))
+        parent[v], length[v] = via[v], best[v]
+        done[v] = True
+        order.append(v)
+        closer = ~done & (dist[v] < best)
+        best[closer], via[closer] = dist[v, closer], v
+        best[v] = np.inf
+    return np.array(order, np.intp), parent, length
+
+
+def _convoy_cut(pts: np.ndarray, flow: np.ndarray, grey: np.ndarray, config: DetectConfig) -> np.ndarray | None:
+    """Where one cluster's corners (n, 2; residual flows (n, 2)) split into two vehicles, if
+    anywhere: the longest link of their minimum spanning tree, at least ``split_min_gap_px``
+    long, whose removal leaves two sides of at least ``min_points`` corners with ground
+    between them (at least ``split_min_ground_px`` by :func:`_band_ground_px`), seen along
+    whichever parts them most of the line through their centroids (a convoy's: the road), the
+    cluster's motion and across it (cars side by side). A black car's roof between its ends,
+    or a grey car's windows and shaded side, are not ground. Returns the mask of the side cut
+    off, or None."""
+    n = len(pts)
+    if n < 2 * config.min_points:
+        return None
+    order, parent, length = _spanning_tree(pts)
+    long = np.flatnonzero(length >= config.split_min_gap_px)  # links by their far node (node 0 has none)
+    if not len(long):
+        return None
+    long = long[np.argsort(-length[long], kind="stable")]
+    # Cutting a link leaves the subtree below it on one side: each node's subtree.
+    below = np.eye(n, dtype=bool)
+    for v in order[:0:-1]:
+        below[parent[v]] |= below[v]
+    sides = below[long]
+    n_b = sides.sum(axis=1)
+    enough = np.minimum(n_b, n - n_b) >= config.min_points
+    sides, n_b = sides[enough], n_b[enough]
+    if not len(sides):
+        return None
+    # Each cut's two sides seen along whichever parts them most: the line through their
+    # centroids (a convoy's: the road), the motion, or across it (cars side by side).
+    c_b = sides @ pts / n_b[:, None]
+    c_a = ~sides @ pts / (n - n_b)[:, None]
+    origin, d = (c_a + c_b) / 2, c_b - c_a  # (the same whichever side is called a)
+    motion = flow.mean(axis=0)
+    axes = [d] + ([np.broadcast_to(motion, d.shape), np.broadcast_to((-motion[1], motion[0]), d.shape)]
+                  if np.hypot(*motion) >= 0.5 else [])
+    u = np.stack(axes, axis=1)  # (k, directions, 2)
+    u = u / np.maximum(np.linalg.norm(u, axis=2, keepdims=True), 1e-9)
+    u = u * np.where(np.einsum("kdj,kj->kd", u, d) < 0, -1.0, 1.0)[..., None]  # pointing from a to b
+    t = np.einsum("kdj,nj->kdn", u, pts) - np.einsum("kdj,kj->kd", u, origin)[..., None]
+    b_side = sides[:, None, :]
+    b_lo, b_hi = np.where(b_side, t, np.inf).min(axis=2), np.where(b_side, t, -np.inf).max(axis=2)
+    a_lo, a_hi = np.where(b_side, np.inf, t).min(axis=2), np.where(b_side, -np.inf, t).max(axis=2)
+    j = np.argmax(b_lo - a_hi, axis=1)
+    k = np.arange(len(sides))
+    u, a_lo, a_hi, b_lo, b_hi = u[k, j], a_lo[k, j], a_hi[k, j], b_lo[k, j], b_hi[k, j]
+    normal = np.column_stack([-u[:, 1], u[:, 0]])
+    across = np.abs(np.einsum("knj,kj->kn", pts[None] - origin[:, None], normal)).max(axis=1)
+    pad = config.pad_px
+    for i in np.flatnonzero(b_lo - a_hi - 2 * pad >= config.split_min_ground_px)[:_MAX_CUT_TRIES]:
+        if _band_ground_px(grey, origin[i], u[i], a_hi[i] + pad, b_lo[i] - pad, -a_lo[i] + pad, b_hi[i] + pad,
+                           across[i] + pad, config) >= config.split_min_ground_px:
+            return sides[i]
+    return None
+
+
+def _split_convoys(labels: np.ndarray, pts: np.ndarray, flow: np.ndarray, on_shadow: np.ndarray,
+                   grey: np.ndarray, config: DetectConfig) -> np.ndarray:
+    """Labels with clusters that hold several vehicles split (``DetectConfig.split_convoys``):
+    DBSCAN chains close neighbours (a convoy's cars, a queue at a junction) whose corners are
+    nearer than ``eps_px`` across the road between them. A cluster is cut where its corners'
+    spanning tree crosses ground (:func:`_convoy_cut`), and each side is cut again, until no
+    cut is left. ``on_shadow`` marks corners on moving cast shadows (:func:`shadow_at`)."""
+    out = labels.copy()
+    n = int(labels.max()) + 1
+    # Judged on the corners off shadows (a shadow fills the road between two cars); those on
+    # one go with their nearest corner that is not.
+    work = [np.flatnonzero((labels == c) & ~on_shadow) for c in range(n)]
+    while work:
+        members = work.pop()
+        cut = _convoy_cut(pts[members], flow[members], grey, config)
+        if cut is None:
+            continue
+        out[members[cut]] = n
+        n += 1
+        work += [members[~cut], members[cut]]
+    shade = np.flatnonzero((labels >= 0) & on_shadow)
+    if len(shade) and n > int(labels.max()) + 1:
+        for i in shade:
+            mates = np.flatnonzero((labels == labels[i]) & ~on_shadow)
+            if len(mates):
+                out[i] = out[mates[np.argmin(((pts[mates] - pts[i]) ** 2).sum(axis=1))]]
+    return out
+
+
 def cluster_outliers(
     points_px: np.ndarray,
     flow_px: np.ndarray,
@@ -569,15 +733,17 @@ def cluster_outliers(
         labels = DBSCAN(eps=config.eps_px, min_samples=config.min_points, algorithm="kd_tree").fit_predict(feats)
     if frames is not None and config.merge_fragments:
         labels = _merge_fragments(labels, pts, flow, frames[1], config)
-    w, h = image_size
-    m = config.border_margin_px
-    speed = np.linalg.norm(flow, axis=1)
     # A shadow's corners move with its vehicle, so they are outliers of the background like the
     # vehicle's, and widen its box on the shadow side: left out. A cluster that is all shadow
     # keeps them: with no vehicle corner left it is more likely a bland vehicle than a lone shadow.
     on_shadow = np.zeros(len(pts), bool)
     if frames is not None and config.shadow:
         on_shadow[labels >= 0] = shadow_at(pts[labels >= 0], *frames, config)
+    if frames is not None and config.split_convoys:
+        labels = _split_convoys(labels, pts, flow, on_shadow, frames[1], config)
+    w, h = image_size
+    m = config.border_margin_px
+    speed = np.linalg.norm(flow, axis=1)
     n_clusters = int(labels.max()) + 1
     if n_clusters == 0:
         return _empty()
