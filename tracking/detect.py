@@ -613,6 +613,19 @@ def _spanning_tree(pts: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]
     return np.array(order, np.intp), parent, length
 
 
+def _may_part(pts: np.ndarray, flow: np.ndarray, config: DetectConfig) -> bool:
+    """Cheap screen before the spanning tree: do the corners, projected on the cluster's motion
+    or across it (on x and y when it barely moves), fall apart somewhere by a gap wide enough
+    to hold ``split_min_ground_px`` of ground (plus the padding of both sides), with at least
+    ``min_points`` corners either side? Most clusters are one vehicle and fail here."""
+    motion = flow.mean(axis=0)
+    speed = float(np.hypot(*motion))
+    u = motion / speed if speed >= 0.5 else np.array([1.0, 0.0])
+    t = np.sort(pts @ np.array([[u[0], -u[1]], [u[1], u[0]]]), axis=0)  # along, across
+    gaps = np.diff(t, axis=0)[config.min_points - 1:len(pts) - config.min_points]
+    return bool((gaps >= config.split_min_ground_px + 2 * config.pad_px).any())
+
+
 def _convoy_cut(pts: np.ndarray, flow: np.ndarray, grey: np.ndarray, config: DetectConfig) -> np.ndarray | None:
     """Where one cluster's corners (n, 2; residual flows (n, 2)) split into two vehicles, if
     anywhere: the longest link of their minimum spanning tree, at least ``split_min_gap_px``
@@ -623,7 +636,7 @@ def _convoy_cut(pts: np.ndarray, flow: np.ndarray, grey: np.ndarray, config: Det
     or a grey car's windows and shaded side, are not ground. Returns the mask of the side cut
     off, or None."""
     n = len(pts)
-    if n < 2 * config.min_points:
+    if n < 2 * config.min_points or not _may_part(pts, flow, config):
         return None
     order, parent, length = _spanning_tree(pts)
     long = np.flatnonzero(length >= config.split_min_gap_px)  # links by their far node (node 0 has none)
@@ -679,7 +692,10 @@ def _split_convoys(labels: np.ndarray, pts: np.ndarray, flow: np.ndarray, on_sha
     n = int(labels.max()) + 1
     # Judged on the corners off shadows (a shadow fills the road between two cars); those on
     # one go with their nearest corner that is not.
-    work = [np.flatnonzero((labels == c) & ~on_shadow) for c in range(n)]
+    solid = np.flatnonzero((labels >= 0) & ~on_shadow)
+    solid = solid[np.argsort(labels[solid], kind="stable")]
+    counts = np.bincount(labels[solid], minlength=n)
+    work = [m for m in np.split(solid, np.cumsum(counts)[:-1]) if len(m) >= 2 * config.min_points]
     while work:
         members = work.pop()
         cut = _convoy_cut(pts[members], flow[members], grey, config)
