@@ -223,8 +223,8 @@ class DetectConfig:
     # switches 18 -> 12), occlusion 0.17 -> 0.02 (a grey car cut from its neighbour keeps a box
     # without its shaded side, which the shadow test takes for road, and its track follows
     # it), orbit 0.85 -> 0.78, busy and out-of-view about unchanged. Costs ~2.5 ms/frame in
-    # occlusion, ~3.5 in busy (a spanning tree per cluster of 6+ corners). Off: clusters stay
-    # as DBSCAN and merge_fragments left them.
+    # occlusion and busy (a spanning tree per cluster of 6+ corners whose projections on the
+    # motion or across it show a gap). Off: clusters stay as DBSCAN and merge_fragments left them.
     split_convoys: bool = True
     # Shortest link between corners that may be cut: within one vehicle corners lie closer.
     split_min_gap_px: float = 8.0
