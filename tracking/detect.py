@@ -628,8 +628,8 @@ def _may_part(pts: np.ndarray, flow: np.ndarray, config: DetectConfig) -> bool:
 
 def _convoy_cut(pts: np.ndarray, flow: np.ndarray, grey: np.ndarray, config: DetectConfig) -> np.ndarray | None:
     """Where one cluster's corners (n, 2; residual flows (n, 2)) split into two vehicles, if
-    anywhere: the longest link of their minimum spanning tree, at least ``split_min_gap_px``
-    long, whose removal leaves two sides of at least ``min_points`` corners with ground
+    anywhere: the longest link (of the ``_MAX_CUT_TRIES`` longest that qualify) of their
+    minimum spanning tree, at least ``split_min_gap_px`` long, whose removal leaves two sides of at least ``min_points`` corners with ground
     between them (at least ``split_min_ground_px`` by :func:`_band_ground_px`), seen along
     whichever parts them most of the line through their centroids (a convoy's: the road), the
     cluster's motion and across it (cars side by side). A black car's roof between its ends,
@@ -696,20 +696,20 @@ def _split_convoys(labels: np.ndarray, pts: np.ndarray, flow: np.ndarray, on_sha
     solid = solid[np.argsort(labels[solid], kind="stable")]
     counts = np.bincount(labels[solid], minlength=n)
     work = [m for m in np.split(solid, np.cumsum(counts)[:-1]) if len(m) >= 2 * config.min_points]
+    cut_clusters = set()
     while work:
         members = work.pop()
         cut = _convoy_cut(pts[members], flow[members], grey, config)
         if cut is None:
             continue
+        cut_clusters.add(int(labels[members[0]]))
         out[members[cut]] = n
         n += 1
         work += [members[~cut], members[cut]]
-    shade = np.flatnonzero((labels >= 0) & on_shadow)
-    if len(shade) and n > int(labels.max()) + 1:
-        for i in shade:
-            mates = np.flatnonzero((labels == labels[i]) & ~on_shadow)
-            if len(mates):
-                out[i] = out[mates[np.argmin(((pts[mates] - pts[i]) ** 2).sum(axis=1))]]
+    for c in cut_clusters:  # only a cut cluster's shadow corners have a choice of side
+        mates = np.flatnonzero((labels == c) & ~on_shadow)
+        for i in np.flatnonzero((labels == c) & on_shadow):
+            out[i] = out[mates[np.argmin(((pts[mates] - pts[i]) ** 2).sum(axis=1))]]
     return out
 
 
