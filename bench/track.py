@@ -2,7 +2,9 @@
 
 * Every simulated scenario: MOTA, IDF1, ID switches, fragmentations (py-motmetrics, IoU 0.5)
   of the confirmed tracks against the simulator's ground truth (rows with conf 1), with the
-  telemetry prior.
+  telemetry prior. ``--seeds 0,1,2,3`` runs each scenario once per seed and reports the mean
+  with the range of MOTA and IDF1 across seeds: one seed's figures move by up to 0.3 MOTA
+  (orbit: 0.05 on seed 0, 0.33 on seed 1), more than most changes they are meant to judge.
 * egtest01 (frames resized to 640x480, automatic initialisation) and truck4: the paper's recall
   and average overlap with the initialisation delay and mean IoU, beside the paper's MTD row and
   OpenCV's trackers initialised with the ground-truth box, run on the same frames in this run.
@@ -32,7 +34,8 @@ from tracking.pipeline import Pipeline, PipelineConfig
 from tracking.tracker import published
 from sitl.scenarios import Scenario
 
-__all__ = ["RunOutput", "SimClip", "render_scenario", "run_clip", "run_sim", "run_source", "score_peers", "main"]
+__all__ = ["RunOutput", "SimClip", "render_scenario", "run_clip", "run_sim", "run_source", "score_peers",
+           "parse_seeds", "summarise_seeds", "main"]
 
 MTD = PipelineConfig(learning=None)
 """What this script measures: the paper's MTD baseline (``PipelineConfig()`` is now the full P-N system)."""
@@ -221,6 +224,35 @@ def _real_sequences(root: Path | None) -> list[dict]:
     return out
 
 
+def parse_seeds(text: str) -> tuple[int, ...]:
+    """``"0,1,2"`` -> (0, 1, 2): distinct non-negative seeds, in the order given."""
+    try:
+        seeds = tuple(int(v) for v in text.split(",") if v.strip())
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected comma-separated integers, got {text!r}") from None
+    if not seeds or min(seeds) < 0 or len(set(seeds)) != len(seeds):
+        raise argparse.ArgumentTypeError(f"expected distinct seeds >= 0, got {text!r}")
+    return seeds
+
+
+def summarise_seeds(per_seed: dict[int, dict]) -> dict:
+    """One scenario's metrics over several seeds: the mean of each number (NaN where a seed has
+    none), the min and max of MOTA and IDF1, and the per-seed dicts under ``per_seed``."""
+    first = next(iter(per_seed.values()))
+    out: dict = {}
+    for key, v in first.items():
+        if isinstance(v, (int, float)) and not isinstance(v, bool):
+            vals = np.array([float(m[key]) for m in per_seed.values()])
+            out[key] = float(np.nanmean(vals)) if np.isfinite(vals).any() else float("nan")
+    for key in ("mota", "idf1"):
+        vals = np.array([float(m[key]) for m in per_seed.values()])
+        vals = vals[np.isfinite(vals)]
+        out[f"{key}_min"], out[f"{key}_max"] = (float(vals.min()), float(vals.max())) if len(vals) else (float("nan"),) * 2
+    out["seeds"] = list(per_seed)
+    out["per_seed"] = {str(k): v for k, v in per_seed.items()}
+    return out
+
+
 def _fmt(v, spec: str = ".2f") -> str:
     return "—" if v is None or (isinstance(v, float) and not np.isfinite(v)) else format(v, spec)
 
@@ -228,22 +260,37 @@ def _fmt(v, spec: str = ".2f") -> str:
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m bench.track", description=__doc__.splitlines()[0])
     sequence_arguments(p, peers=True)
+    p.add_argument("--seeds", type=parse_seeds, default=None,
+                   help="comma-separated scenario seeds (overrides --seed): each scenario runs once per seed, "
+                        "tables show the mean and the range of MOTA and IDF1")
     args = p.parse_args(argv)
+    seeds = args.seeds or (args.seed,)
     cv2.setNumThreads(1)
     result: dict[str, dict] = {}
+    several = len(seeds) > 1
     sim_lines = [
         "| scenario | frames | MOTA | IDF1 | ID switches | fragmentations | precision | recall | MOTA @0.3 | IDF1 @0.3 | ms/frame |",
         "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for name in [s for s in args.scenarios.split(",") if s]:
-        out, gt = run_sim(name, args.seed, args.frames, MTD)
-        m = mot_metrics(gt, out.rows).as_dict()
-        loose = mot_metrics(gt, out.rows, iou_threshold=0.3).as_dict()
-        m.update(ms_per_frame=out.ms_per_frame, mota_iou03=loose["mota"], idf1_iou03=loose["idf1"])
+        per_seed = {}
+        for seed in seeds:
+            out, gt = run_sim(name, seed, args.frames, MTD)
+            m = mot_metrics(gt, out.rows).as_dict()
+            loose = mot_metrics(gt, out.rows, iou_threshold=0.3).as_dict()
+            m.update(ms_per_frame=out.ms_per_frame, mota_iou03=loose["mota"], idf1_iou03=loose["idf1"])
+            per_seed[seed] = m
+        m = summarise_seeds(per_seed) if several else per_seed[seeds[0]]
         result[name] = m
+
+        def ranged(key: str) -> str:
+            return f"{_fmt(m[key])} ({_fmt(m[key + '_min'])} – {_fmt(m[key + '_max'])})" if several else _fmt(m[key])
+
+        counts = (f"{m['id_switches']:.1f} | {m['fragmentations']:.1f}" if several
+                  else f"{m['id_switches']} | {m['fragmentations']}")
         sim_lines.append(
-            f"| {name} | {out.n_frames} | {_fmt(m['mota'])} | {_fmt(m['idf1'])} | {m['id_switches']} | {m['fragmentations']} | "
-            f"{_fmt(m['precision'])} | {_fmt(m['recall'])} | {_fmt(loose['mota'])} | {_fmt(loose['idf1'])} | {out.ms_per_frame:.1f} |"
+            f"| {name} | {out.n_frames} | {ranged('mota')} | {ranged('idf1')} | {counts} | "
+            f"{_fmt(m['precision'])} | {_fmt(m['recall'])} | {_fmt(m['mota_iou03'])} | {_fmt(m['idf1_iou03'])} | {m['ms_per_frame']:.1f} |"
         )
     real_lines = ["| sequence | tracker | recall | recall (all frames) | init frames | overlap % | mean IoU | fps |", "|---|---|---|---|---|---|---|---|"]
     if not args.no_real:
@@ -284,7 +331,9 @@ def main(argv: list[str] | None = None) -> int:
             "Simulated scenarios: the published tracks (what `--tracks-out` writes: confirmed, or coasting for at most 25 frames) against every visible vehicle, "
             "telemetry prior on. CLEAR-MOT at the standard IoU >= 0.5, and at IoU >= 0.3 (the detection criterion) beside it: "
             "boxes grown from a blob's corners often cover a 20x12 px car with IoU 0.3-0.5, which the standard threshold counts as "
-            "a miss plus a false positive. ms/frame is the pipeline thread's CPU time (motion, detection, tracking).",
+            "a miss plus a false positive. ms/frame is the pipeline thread's CPU time (motion, detection, tracking)."
+            + (f" Seeds {', '.join(map(str, seeds))}: each figure is the mean over the seeds (ID switches and fragmentations "
+               "per run), MOTA and IDF1 with their range across seeds in brackets." if several else f" Seed {seeds[0]}."),
             "",
             *sim_lines,
         ]
