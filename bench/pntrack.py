@@ -13,6 +13,9 @@ Our full system (P-N learning on, ``PipelineConfig()``) beside our MTD configura
 * Re-capture on ``out-of-view`` (``tracking.evaluation.recapture_events``) and ID switches among
   look-alike vehicles (:func:`lookalike_ids`).
 * Speed: per-stage CPU ms and fps of the full pipeline on clips with about 1, 5 and 10 tracks.
+* ``--seeds 0,1,2,3``: the tables above come from the first seed; every seed (ours only, no
+  peers) adds to one more table, the multi-target, look-alike and re-capture figures over the
+  seeds: one seed's MOTA moves by up to 0.3, more than most changes they are meant to judge.
 
 Tables go to docs/benchmarks.md (section ``bench.pntrack``) unless ``--frames`` shortens runs.
 """
@@ -32,12 +35,13 @@ import numpy as np
 
 from bench.datasets import data_root
 from bench.report import BENCHMARKS_MD, provenance, sequence_arguments, write_section
-from bench.track import RunOutput, SimClip, _fmt, _real_sequences, render_scenario, run_clip, run_source, score_peers
+from bench.track import (RunOutput, SimClip, _fmt, _real_sequences, parse_seeds, render_scenario, run_clip, run_source,
+                         score_peers, summarise_seeds)
 from tracking.evaluation import mot_metrics, recapture_events, score_auto_initialised
 from tracking.pipeline import PipelineConfig
 
 __all__ = ["CONFIGS", "PAPER_EGLIN1", "choose_target", "target_gt", "lookalike_ids", "evaluate_sim",
-           "recapture_summary", "speed_row", "tables", "main"]
+           "recapture_summary", "speed_row", "over_seeds", "tables", "main"]
 
 CONFIGS = {"full": PipelineConfig(), "mtd": PipelineConfig(learning=None)}
 LABELS = {"full": "ours, full (P-N)", "mtd": "ours, MTD"}
@@ -165,6 +169,27 @@ def evaluate_sim(clip: SimClip, peers: tuple[str, ...] | None = (), label: str =
     return entry, raw
 
 
+def over_seeds(entries: dict[int, dict]) -> dict:
+    """One scenario's :func:`evaluate_sim` entries for several seeds, per configuration: the
+    multi-target figures' mean with the MOTA and IDF1 range (:func:`bench.track.summarise_seeds`),
+    look-alike switches per seed, and re-captures summed over the seeds."""
+    out: dict = {}
+    for key in CONFIGS:
+        mot = {seed: e["mot"][key] for seed, e in entries.items() if key in e.get("mot", {})}
+        if not mot:
+            continue
+        r: dict = {"mot": summarise_seeds(mot)}
+        lk = {seed: e["lookalikes"][key]["id_switches"] for seed, e in entries.items() if key in e.get("lookalikes", {})}
+        if lk:
+            r["lookalike_switches"] = {str(seed): n for seed, n in lk.items()}
+        rc = [e["recapture"][key] for e in entries.values() if key in e.get("recapture", {})]
+        if any(x["events"] for x in rc):
+            r["recapture"] = {"events": sum(x["events"] for x in rc), "recaptured": sum(x["recaptured"] for x in rc),
+                              "within_15": sum(x["within_15"] for x in rc)}
+        out[key] = r
+    return out
+
+
 def speed_row(clip: SimClip, label: str = "bench.pntrack speed") -> dict:
     """Per-stage CPU ms (median, p95) and fps of the full pipeline on one clip (frame 0, which
     has nothing to compare with, excluded), with the mean number of published tracks."""
@@ -239,6 +264,19 @@ def tables(result: dict) -> dict[str, list[str]]:
         for c, r in e.get("lookalikes", {}).items():
             lines.append(f"| {name} | {', '.join(map(str, r['vehicles']))} | {LABELS[c]} | {r['id_switches']} | {r['id_switches_iou03']} |")
     out["lookalikes"] = lines
+    seeded = result.get("over_seeds")
+    if seeded:
+        lines = ["| scenario | configuration | MOTA (range) | IDF1 (range) | ID switches | MOTA @0.3 | look-alike switches per seed | "
+                 "re-captured within 15 frames |", "|---|---|---|---|---|---|---|---|"]
+        for name, per_cfg in seeded["scenarios"].items():
+            for c, r in per_cfg.items():
+                m = r["mot"]
+                lk = ", ".join(str(v) for v in r["lookalike_switches"].values()) if "lookalike_switches" in r else "—"
+                rc = (f"{r['recapture']['within_15']} of {r['recapture']['events']}" if "recapture" in r else "—")
+                lines.append(f"| {name} | {LABELS[c]} | {_fmt(m['mota'])} ({_fmt(m['mota_min'])} – {_fmt(m['mota_max'])}) | "
+                             f"{_fmt(m['idf1'])} ({_fmt(m['idf1_min'])} – {_fmt(m['idf1_max'])}) | {m['id_switches']:.1f} | "
+                             f"{_fmt(m['mota_iou03'])} | {lk} | {rc} |")
+        out["over_seeds"] = lines
     speed = result.get("speed", {})
     if speed:
         lines = ["| clip | frames | mean live tracks | motion ms | detect ms | track ms | learn ms | total ms (median / p95) | fps (median / mean frame) |",
@@ -275,11 +313,14 @@ def targets(result: dict) -> list[str]:
         say("out-of-view: every return re-captured with its old ID within 15 frames of being >= 80% visible (full)",
             r["events"] > 0 and r["within_15"] == r["events"],
             f"{r['within_15']} of {r['events']} within 15 frames; frames: {', '.join('never' if f is None else str(f) for f in r['frames'])}")
+    seeded = result.get("over_seeds", {})
     for name in ("pan-convoy", "occlusion"):
         lk = result.get(name, {}).get("lookalikes", {}).get("full")
         if lk:
-            say(f"{name}: zero ID switches among look-alikes (full)", lk["id_switches"] == 0,
-                f"{lk['id_switches']} at IoU 0.5, {lk['id_switches_iou03']} at IoU 0.3")
+            per_seed = seeded.get("scenarios", {}).get(name, {}).get("full", {}).get("lookalike_switches")
+            also = "" if not per_seed else "; seeds " + ", ".join(f"{k}: {v}" for k, v in per_seed.items())
+            say(f"{name}: zero ID switches among look-alikes (full)", lk["id_switches"] == 0 and not any((per_seed or {}).values()),
+                f"{lk['id_switches']} at IoU 0.5, {lk['id_switches_iou03']} at IoU 0.3{also}")
     speed = {k: v for k, v in result.get("speed", {}).items() if k != "peers_fps"}
     if speed:
         worst = min(speed.values(), key=lambda r: r["fps"])
@@ -297,7 +338,11 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m bench.pntrack", description=__doc__.splitlines()[0])
     sequence_arguments(p, peers=True)
     p.add_argument("--no-speed", action="store_true", help="skip the speed clips")
+    p.add_argument("--seeds", type=parse_seeds, default=None,
+                   help="comma-separated scenario seeds (overrides --seed): the first gives every table, all of them "
+                        "(ours only) one more table over the seeds")
     args = p.parse_args(argv)
+    seeds = args.seeds or (args.seed,)
     if args.frames is not None and args.frames < 2:
         print("bench.pntrack: --frames must be >= 2", file=sys.stderr)
         return 2
@@ -305,14 +350,20 @@ def main(argv: list[str] | None = None) -> int:
     peers = () if args.no_peers else None
     result: dict[str, dict] = {}
     with tempfile.TemporaryDirectory(prefix="bench-pntrack-") as tmp:
+        seeded: dict[str, dict] = {}
         for name in [s for s in args.scenarios.split(",") if s]:
-            try:
-                sc = build(name, seed=args.seed, n_frames=args.frames)
-            except KeyError as e:
-                print(f"bench.pntrack: {e.args[0]}", file=sys.stderr)
-                return 2
-            clip = render_scenario(sc, Path(tmp), "bench.pntrack render")
-            result[name], _ = evaluate_sim(clip, peers)
+            entries = {}
+            for seed in seeds:
+                try:
+                    sc = build(name, seed=seed, n_frames=args.frames)
+                except KeyError as e:
+                    print(f"bench.pntrack: {e.args[0]}", file=sys.stderr)
+                    return 2
+                clip = render_scenario(sc, Path(tmp), f"bench.pntrack render (seed {seed})")
+                entries[seed], _ = evaluate_sim(clip, peers if seed == seeds[0] else ())
+            result[name] = entries[seeds[0]]
+            if len(seeds) > 1:
+                seeded[name] = over_seeds(entries)
         if not args.no_real:
             for seq in _real_sequences(args.data or data_root()):
                 gt = seq["gt"] if args.frames is None else seq["gt"][: args.frames]
@@ -326,7 +377,7 @@ def main(argv: list[str] | None = None) -> int:
         if not args.no_speed:
             speed: dict[str, dict] = {}
             for label, name, n_vehicles, n_frames in SPEED_CLIPS:
-                sc = build(name, seed=args.seed, n_frames=min(n_frames, args.frames or n_frames))
+                sc = build(name, seed=seeds[0], n_frames=min(n_frames, args.frames or n_frames))
                 sc = dataclasses.replace(sc, vehicles=sc.vehicles[:n_vehicles])
                 clip = render_scenario(sc, Path(tmp), "bench.pntrack render")
                 speed[f"{label} ({name}, {n_vehicles} vehicle{'s' if n_vehicles > 1 else ''})"] = speed_row(clip)
@@ -339,6 +390,8 @@ def main(argv: list[str] | None = None) -> int:
             if fps:
                 speed["peers_fps"] = fps
             result["speed"] = speed
+        if seeded:
+            result["over_seeds"] = {"seeds": list(seeds), "scenarios": seeded}
     t = tables(result)
     if args.json:
         print(json.dumps(result, allow_nan=False))
@@ -390,6 +443,14 @@ def _write_docs(result: dict, t: dict[str, list[str]], argv: list[str] | None) -
         "**ID switches among look-alikes** (vehicles sharing kind and colour with another; the other vehicles' rows are "
         "'ignore' rows for py-motmetrics)", "", *t["lookalikes"], "",
     ]
+    if "over_seeds" in t:
+        seeds = result["over_seeds"]["seeds"]
+        md += [
+            f"**Over seeds {', '.join(map(str, seeds))}** (the tables above are seed {seeds[0]}'s; ours only, no peers): "
+            "each scenario rendered and run once per seed, MOTA and IDF1 the mean with their range across the seeds, "
+            "ID switches per run; look-alike switches and re-captures as above, per seed and summed.", "",
+            *t["over_seeds"], "",
+        ]
     if "speed" in t:
         md += [
             "**Speed** of the full pipeline at 640x480, one thread (`cv2.setNumThreads(1)`), per-stage CPU time of the "

@@ -8,7 +8,7 @@ import json
 import numpy as np
 import pytest
 
-from bench.pntrack import CONFIGS, choose_target, evaluate_sim, lookalike_ids, main, recapture_summary, tables, target_gt
+from bench.pntrack import CONFIGS, choose_target, evaluate_sim, lookalike_ids, main, over_seeds, recapture_summary, tables, target_gt
 from bench.track import render_scenario, run_sim
 from sitl.render import Simulator
 from sitl.scenarios import build
@@ -93,3 +93,33 @@ def test_cli_json_is_keyed_by_sequence(capsys) -> None:
     out = json.loads(capsys.readouterr().out)
     assert list(out) == ["orbit"] and set(out["orbit"]["mot"]) == {"full", "mtd"}
     assert main(["--frames", "1"]) == 2
+
+
+def test_over_seeds_averages_each_configuration_and_keeps_per_seed_switches() -> None:
+    def entry(mota: float, switches: int, returns: int, back: int) -> dict:
+        mot = {"mota": mota, "idf1": mota + 0.1, "id_switches": switches}
+        return {"mot": {"full": mot, "mtd": mot},
+                "lookalikes": {"full": {"id_switches": switches}, "mtd": {"id_switches": switches + 1}},
+                "recapture": {c: {"events": returns, "recaptured": back, "within_15": back} for c in ("full", "mtd")}}
+
+    s = over_seeds({0: entry(0.2, 1, 2, 1), 3: entry(0.6, 0, 1, 1)})
+    full = s["full"]
+    assert full["mot"]["mota"] == pytest.approx(0.4) and (full["mot"]["mota_min"], full["mot"]["mota_max"]) == (0.2, 0.6)
+    assert full["lookalike_switches"] == {"0": 1, "3": 0}
+    assert s["mtd"]["lookalike_switches"] == {"0": 2, "3": 1}
+    assert full["recapture"] == {"events": 3, "recaptured": 2, "within_15": 2}
+
+
+def test_cli_seeds_add_a_table_over_the_seeds(capsys) -> None:
+    args = ["--frames", "30", "--scenarios", "occlusion", "--no-real", "--no-peers", "--no-speed"]
+    assert main([*args, "--json", "--seeds", "1,0"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    seeded = out["over_seeds"]
+    assert seeded["seeds"] == [1, 0]
+    full = seeded["scenarios"]["occlusion"]["full"]["mot"]
+    assert list(full["per_seed"]) == ["1", "0"]
+    # The ordinary tables are the first seed's, and the table over seeds averages both.
+    assert out["occlusion"]["mot"]["full"]["mota"] == full["per_seed"]["1"]["mota"]
+    assert full["mota"] == pytest.approx((full["per_seed"]["0"]["mota"] + full["per_seed"]["1"]["mota"]) / 2)
+    t = tables(out)
+    assert [line.split("|")[1].strip() for line in t["over_seeds"][2:]] == ["occlusion", "occlusion"]
