@@ -212,6 +212,7 @@ def _row(name: str, q: dict) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)  # what the docs' provenance line names
     p = argparse.ArgumentParser(prog="python -m bench.pn", description=__doc__.splitlines()[0])
     sequence_arguments(p)
     args = p.parse_args(argv)

@@ -333,6 +333,7 @@ def targets(result: dict) -> list[str]:
 
 
 def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)  # what the docs' provenance line names
     from sitl.scenarios import build
 
     p = argparse.ArgumentParser(prog="python -m bench.pntrack", description=__doc__.splitlines()[0])

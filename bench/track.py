@@ -258,6 +258,7 @@ def _fmt(v, spec: str = ".2f") -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)  # what the docs' provenance line names
     p = argparse.ArgumentParser(prog="python -m bench.track", description=__doc__.splitlines()[0])
     sequence_arguments(p, peers=True)
     p.add_argument("--seeds", type=parse_seeds, default=None,
