@@ -583,3 +583,103 @@ def test_fast_vehicles_boxes_are_fitted_to_their_silhouettes() -> None:
     n_fitted, n_hull = len(ious["fitted"]), len(ious["hull"])
     assert n_hull >= 100 and n_fitted >= 0.95 * n_hull  # as many cars found
     assert np.median(ious["fitted"]) >= np.median(ious["hull"]) + 0.05
+
+
+# --------------------------------------------------------------------------- the aperture problem
+
+
+def _row_of_corners(y: float, normal: tuple[float, float], ratio: float, n: int = 8) -> tuple[np.ndarray, np.ndarray]:
+    """``n`` corners along a horizontal band about ``y`` with the given structure (nx, ny, ratio)."""
+    pts = np.column_stack([np.linspace(200.0, 240.0, n), y + np.tile([-3.0, 3.0], n)[:n]])  # a 40x6 px band
+    return pts, np.tile([*normal, ratio], (n, 1))
+
+
+def test_a_cluster_sliding_along_its_edges_is_dropped() -> None:
+    """Corners on a horizontal line (edge normal vertical, λmin/λmax 0.2) moving along the line
+    are LK sliding (the ends of lane dashes); the same corners moving across it, or corners on
+    edges that cross the motion, move for real."""
+    along, s_along = _row_of_corners(100.0, (0.0, 1.0), 0.2)
+    across, s_across = _row_of_corners(250.0, (0.0, 1.0), 0.2)
+    crossing, s_crossing = _row_of_corners(400.0, (1.0, 0.0), 0.2)  # vertical edges, motion along x
+    pts = np.vstack([along, across, crossing])
+    flow = np.vstack([np.tile([1.5, 0.0], (8, 1)), np.tile([0.0, 1.5], (8, 1)), np.tile([1.5, 0.0], (8, 1))])
+    structure = np.vstack([s_along, s_across, s_crossing])
+    kept = cluster_outliers(pts, flow, CFG, SIZE, structure=structure)
+    centres_y = np.sort(kept.xywh_px[:, 1] + kept.xywh_px[:, 3] / 2)
+    np.testing.assert_allclose(centres_y, [250.0, 400.0])
+    # Off, or without the corners' structure, all three are boxes.
+    assert len(cluster_outliers(pts, flow, replace(CFG, aperture_share=None), SIZE, structure=structure)) == 3
+    assert len(cluster_outliers(pts, flow, CFG, SIZE)) == 3
+
+
+def test_a_mostly_sliding_cluster_with_real_corners_is_kept() -> None:
+    """A car moving along its length has sliding corners on its long sides, and corners at its
+    ends whose edges cross the motion: a quarter of those is enough to keep it."""
+    pts, structure = _row_of_corners(100.0, (0.0, 1.0), 0.2)
+    structure[::4] = [1.0, 0.0, 0.2]
+    flow = np.tile([1.5, 0.0], (8, 1))
+    assert len(cluster_outliers(pts, flow, CFG, SIZE, structure=structure)) == 1
+    assert len(cluster_outliers(pts, flow, replace(CFG, aperture_share=0.7), SIZE, structure=structure)) == 0
+    # Isotropic corners (λmin/λmax 0.8) cannot slide, whatever their direction.
+    structure[:] = [0.0, 1.0, 0.8]
+    assert len(cluster_outliers(pts, flow, CFG, SIZE, structure=structure)) == 1
+
+
+def test_a_cluster_too_slow_to_have_a_direction_is_kept() -> None:
+    pts, structure = _row_of_corners(100.0, (0.0, 1.0), 0.2)
+    assert len(cluster_outliers(pts, np.tile([0.2, 0.0], (8, 1)), CFG, SIZE, structure=structure)) == 1
+
+
+def test_dropping_a_cluster_renumbers_the_others() -> None:
+    """The clusters after a dropped one keep their own boxes (labels are renumbered, not left
+    with a hole that would give an empty cluster)."""
+    first, s_first = _row_of_corners(250.0, (0.0, 1.0), 0.8)
+    gone, s_gone = _row_of_corners(100.0, (0.0, 1.0), 0.2)
+    last, s_last = _row_of_corners(400.0, (0.0, 1.0), 0.8)
+    pts = np.vstack([first, gone, last])
+    flow = np.tile([1.5, 0.0], (24, 1))
+    d = cluster_outliers(pts, flow, CFG, SIZE, structure=np.vstack([s_first, s_gone, s_last]))
+    np.testing.assert_allclose(np.sort(d.xywh_px[:, 1] + d.xywh_px[:, 3] / 2), [250.0, 400.0])
+    np.testing.assert_array_equal(d.n_points, [8, 8])
+
+
+def test_phantoms_on_lane_markings_go_and_the_vehicles_stay() -> None:
+    """Against the simulator's truth: orbit's first 300 frames show blobs on empty road where
+    LK slides along the lane dashes' ends. With the aperture test, far fewer detections lie off
+    every vehicle, and nearly as many lie on one."""
+    from sitl import scenarios
+    from sitl.render import Simulator
+    from sitl.telemetry import telemetry_at_frames
+    from tracking.motion import HomographyPrior
+    from tracking.pipeline import Pipeline, PipelineConfig
+    from tracking.prior import homography_prior
+    from tracking.types import Frame
+
+    sc = scenarios.build("orbit", seed=0, n_frames=300)
+    sim, tel = Simulator(sc), telemetry_at_frames(sc)
+    r_bc = sc.flight.mount.r_body_from_cam()
+    pipes = {k: Pipeline(PipelineConfig(detect=replace(CFG, aperture_share=v), learning=None))
+             for k, v in (("off", None), ("on", CFG.aperture_share))}
+    hits = {k: 0 for k in pipes}
+    phantoms = {k: 0 for k in pipes}
+    for k in range(sc.n_frames):
+        f = sim.render(k)
+        prior = HomographyPrior(homography_prior(sim.k, r_bc, tel[k - 1], tel[k]), confident=True) if k else None
+        gt = f.truth.xywh_px[f.truth.in_view]
+        for key, pipe in pipes.items():
+            d = pipe.step(Frame(k, f.t_ns, f.image_bgr), prior).detections.xywh_px
+            if len(d):
+                best = iou_matrix(d, gt).max(axis=1) if len(gt) else np.zeros(len(d))
+                hits[key] += int(np.count_nonzero(best >= 0.3))
+                phantoms[key] += int(np.count_nonzero(best == 0))
+    assert phantoms["off"] >= 40  # measured 87 off, 2 on
+    assert phantoms["on"] <= 0.25 * phantoms["off"]
+    assert hits["on"] >= 0.95 * hits["off"]  # measured 672 off, 650 on
+
+
+def test_aperture_settings_are_validated_by_name() -> None:
+    for field, bad in (("aperture_share", 0.0), ("aperture_share", 1.5), ("aperture_share", True),
+                       ("aperture_corner_ratio", 0.0), ("aperture_max_cos", float("nan")), ("aperture_max_cos", 2.0)):
+        with pytest.raises(ValueError, match=f"DetectConfig.{field}"):
+            DetectConfig(**{field: bad})
+    assert DetectConfig(aperture_share=None).aperture_share is None

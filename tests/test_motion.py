@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import cv2
 import numpy as np
 import pytest
@@ -317,3 +319,25 @@ def test_bad_inputs_raise() -> None:
         estimate_motion(np.zeros((48, 64), np.float32), np.zeros((48, 64), np.float32), CFG)
     with pytest.raises(ValueError, match="HomographyPrior.H"):
         HomographyPrior(np.eye(2))
+
+
+def test_each_tracked_corner_reports_along_which_direction_it_could_slide() -> None:
+    """``MotionEstimate.structure``: per tracked corner its edge normal and λmin/λmax. FAST fires
+    on the pixel staircase of a slanted straight edge, where the ratio is small and the normal
+    crosses the edge; corners in texture are nearer isotropic."""
+    rng = np.random.default_rng(3)
+    f0 = texture(rng)
+    cv2.fillConvexPoly(f0, np.array([[100, 200], [540, 244], [540, 324], [100, 280]], np.int32), 60)  # slope 0.1
+    m = estimate_motion(f0, warp(f0, homography(2.0, 1.0)), CFG)
+    s, p = m.structure, m.points_prev_px
+    assert s.shape == (len(p), 3)
+    np.testing.assert_allclose(np.linalg.norm(s[:, :2], axis=1), 1.0, atol=1e-9)
+    assert (s[:, 2] >= 0).all() and (s[:, 2] <= 1).all()
+    on_edge = (np.abs(p[:, 1] - (200 + 0.1 * (p[:, 0] - 100))) < 2) & (p[:, 0] > 130) & (p[:, 0] < 510)
+    textured = (p[:, 1] < 150) | (p[:, 1] > 380)
+    assert on_edge.sum() >= 3  # measured 5
+    across = np.array([-0.1, 1.0]) / np.hypot(0.1, 1.0)
+    assert np.median(np.abs(s[on_edge, :2] @ across)) > 0.9  # measured 0.96
+    assert np.median(s[on_edge, 2]) < 0.35 < np.median(s[textured, 2])  # measured 0.26 and 0.54
+    with pytest.raises(ValueError, match="MotionEstimate.structure"):
+        replace(m, structure=s[:-1])

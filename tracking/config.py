@@ -238,6 +238,23 @@ class DetectConfig:
     # -> 87.8 %; pan-convoy recall 0.87 / 0.89 -> 0.87 / 0.91, occlusion 0.65 / 0.65 -> 0.66
     # / 0.67); at 0.30 occlusion's cars are cut (precision 0.77 -> 0.73).
     split_ground_tol: float = 0.16
+    # Drop a cluster when at least this share of its corners may be sliding along an edge
+    # (λmin/λmax below aperture_corner_ratio, the cluster's motion within acos(aperture_max_cos)
+    # of the edge): the ends of lane dashes and thin lines, where LK slides along the line and
+    # the slide looks like motion (the aperture problem, beyond what MotionConfig.min_corner_ratio
+    # catches; raising that instead blinds vehicles' corners too: orbit recall 0.66 -> 0.60 at
+    # 0.2). A vehicle moving along its length has corners on its ends too, whose edges cross the
+    # motion. Lower drops more phantoms and more vehicles seen mostly by their long sides.
+    # Detection (first 300 frames, seeds 0 / 1), off -> on: orbit precision 0.74 / 0.85 -> 0.83
+    # / 0.86, recall 0.66 / 0.77 -> 0.64 / 0.77; the other scenarios within 0.006. Full system,
+    # seeds 0-3, MOTA summed: orbit 0.79 -> 1.44, busy 0.22 -> 0.28, occlusion 0.04 -> 0.08,
+    # pan-convoy and out-of-view unchanged. None: off.
+    aperture_share: float | None = 0.9
+    # Largest λmin/λmax of a corner that may slide: higher counts more of a vehicle's corners.
+    aperture_corner_ratio: float = 0.5
+    # Largest |cos| between the motion and a sliding corner's edge normal (0.5: within 60° of the
+    # edge's direction): higher counts corners the motion crosses at a steeper angle.
+    aperture_max_cos: float = 0.5
     # Drop boxes this close to the border: avoids half-visible targets and edge LK errors.
     border_margin_px: float = 10.0
     # Narrowest box side kept: lower keeps smaller targets, and more two-point noise.
@@ -272,6 +289,12 @@ class DetectConfig:
                      and getattr(self, n) > 0, "a finite number > 0")
         for n in ("merge_max_gap_px", "merge_flow_tol_px", "merge_flow_rel", "merge_min_contrast"):
             _require(self, n, isinstance(getattr(self, n), numbers.Real) and math.isfinite(getattr(self, n)) and getattr(self, n) >= 0, "a finite number >= 0")
+        def share(v: object) -> bool:
+            return isinstance(v, numbers.Real) and not isinstance(v, bool) and 0 < v <= 1
+
+        _require(self, "aperture_share", self.aperture_share is None or share(self.aperture_share), "None or in (0, 1]")
+        for n in ("aperture_corner_ratio", "aperture_max_cos"):
+            _require(self, n, share(getattr(self, n)), "in (0, 1]")
         _require(self, "shadow_gain_min", 0 < self.shadow_gain_min < 1, "in (0, 1)")
         _require(self, "shadow_gain_max", self.shadow_gain_min <= self.shadow_gain_max < 1,
                  f"in [shadow_gain_min={self.shadow_gain_min}, 1)")

@@ -713,6 +713,33 @@ def _split_convoys(labels: np.ndarray, pts: np.ndarray, flow: np.ndarray, on_sha
     return out
 
 
+def _drop_sliding(labels: np.ndarray, flow: np.ndarray, structure: np.ndarray, config: DetectConfig) -> np.ndarray:
+    """Labels with the clusters unlabelled (-1) whose corners nearly all may be sliding along an
+    edge in the cluster's direction of motion (``DetectConfig.aperture_share``): LK on the end
+    of a lane dash or a thin line slides along it, and corners sliding together cluster like a
+    vehicle. ``structure`` is each corner's (nx, ny, λmin/λmax) (``MotionEstimate.structure``).
+    A cluster moving under 0.3 px/frame has no direction to judge and is kept."""
+    clustered = labels >= 0
+    if not clustered.any():
+        return labels
+    n = int(labels.max()) + 1
+    lab = labels[clustered]
+    count = np.bincount(lab, minlength=n)
+    mean = np.column_stack([np.bincount(lab, weights=flow[clustered, i], minlength=n) for i in (0, 1)]) / count[:, None]
+    speed = np.hypot(mean[:, 0], mean[:, 1])
+    u = mean / np.maximum(speed, 1e-9)[:, None]
+    s = structure[clustered]
+    sliding = (s[:, 2] < config.aperture_corner_ratio) & (np.abs(np.einsum("ij,ij->i", s[:, :2], u[lab])) < config.aperture_max_cos)
+    share = np.bincount(lab, weights=sliding.astype(float), minlength=n) / count
+    gone = (share >= config.aperture_share) & (speed >= 0.3)
+    if not gone.any():
+        return labels
+    keep = np.flatnonzero(~gone)
+    new_id = np.full(n, -1, np.intp)
+    new_id[keep] = np.arange(len(keep))  # the kept clusters numbered 0.. again, in order
+    return np.where(clustered, new_id[np.maximum(labels, 0)], -1)
+
+
 def cluster_outliers(
     points_px: np.ndarray,
     flow_px: np.ndarray,
@@ -720,6 +747,7 @@ def cluster_outliers(
     image_size: tuple[int, int],
     frames: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
     history: Sequence[tuple[np.ndarray, np.ndarray]] = (),
+    structure: np.ndarray | None = None,
 ) -> Detections:
     """DBSCAN on outlier corners → filtered boxes.
 
@@ -732,6 +760,8 @@ def cluster_outliers(
     ``refine_max_points`` members, fitted when its mean residual flow is at least
     ``refine_fit_speed_px``; kept when it is at least
     ``border_margin_px`` inside the border and its sides are within [min_size_px, max_size_px].
+    Given each corner's ``structure`` (``MotionEstimate.structure``), a cluster whose corners
+    nearly all could be sliding along an edge is dropped (:func:`_drop_sliding`).
     ``score`` is the members' mean residual flow magnitude (px/frame): how clearly the blob
     moves against the background.
     """
@@ -757,6 +787,8 @@ def cluster_outliers(
         on_shadow[labels >= 0] = shadow_at(pts[labels >= 0], *frames, config)
     if frames is not None and config.split_convoys:
         labels = _split_convoys(labels, pts, flow, on_shadow, frames[1], config)
+    if structure is not None and config.aperture_share is not None:
+        labels = _drop_sliding(labels, flow, np.asarray(structure, float).reshape(-1, 3)[finite], config)
     w, h = image_size
     m = config.border_margin_px
     speed = np.linalg.norm(flow, axis=1)
@@ -805,7 +837,8 @@ def detect_moving(
     p0 = motion.points_prev_px[motion.outlier_mask]
     p1 = motion.points_cur_px[motion.outlier_mask]
     frames = None if grey_prev is None or grey_cur is None else (grey_prev, grey_cur, motion.H)
-    return cluster_outliers(p1, p1 - apply_homography(motion.H, p0), config, image_size, frames, history)
+    structure = None if motion.structure is None else motion.structure[motion.outlier_mask]
+    return cluster_outliers(p1, p1 - apply_homography(motion.H, p0), config, image_size, frames, history, structure)
 
 
 @dataclass(frozen=True, slots=True)

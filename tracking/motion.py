@@ -121,10 +121,11 @@ def _structure_tensor_at(
 
 
 def _select_corners(grey: np.ndarray, config: MotionConfig) -> tuple[np.ndarray, np.ndarray]:
-    """:func:`detect_corners` plus each corner's edge normal (n, 2), NaN for corner-like ones."""
+    """:func:`detect_corners` plus each corner's structure (n, 3): the unit direction of λmax
+    and λmin/λmax (``MotionEstimate.structure``)."""
     kps = cv2.FastFeatureDetector_create(config.fast_threshold, True).detect(grey)
     if not kps:
-        return np.zeros((0, 2), np.float32), np.zeros((0, 2))
+        return np.zeros((0, 2), np.float32), np.zeros((0, 3))
     pts = cv2.KeyPoint_convert(kps)
     strength, ratio, normal = _structure_tensor_at(grey, pts)
     col_row = (pts // config.cell_px).astype(np.int64)
@@ -137,8 +138,13 @@ def _select_corners(grey: np.ndarray, config: MotionConfig) -> tuple[np.ndarray,
     keep = order[sel]
     if len(keep) > config.max_features:
         keep = keep[np.lexsort((-strength[keep], rank[sel]))[: config.max_features]]
-    normal = np.where((ratio < config.min_corner_ratio)[:, None], normal, np.nan)
-    return np.ascontiguousarray(pts[keep]), normal[keep]
+    return np.ascontiguousarray(pts[keep]), np.column_stack([normal, ratio])[keep]
+
+
+def _edge_normal(structure: np.ndarray, config: MotionConfig) -> np.ndarray:
+    """Each corner's edge normal (n, 2) where it is edge-like (λmin/λmax below
+    ``min_corner_ratio``), NaN for corner-like ones."""
+    return np.where((structure[:, 2] < config.min_corner_ratio)[:, None], structure[:, :2], np.nan)
 
 
 def detect_corners(grey: np.ndarray, config: MotionConfig) -> np.ndarray:
@@ -329,6 +335,7 @@ def _result(
     config: MotionConfig,
     judged: _Judged | None = None,
     edge_normal: np.ndarray | None = None,
+    structure: np.ndarray | None = None,
 ) -> MotionEstimate:
     p0 = np.asarray(p0, np.float64).reshape(-1, 2)
     p1 = np.asarray(p1, np.float64).reshape(-1, 2)
@@ -340,6 +347,7 @@ def _result(
         H=h, n_features=n_features, n_inliers=int(np.count_nonzero(~outlier)) if h is not None else 0,
         points_prev_px=p0, points_cur_px=p1, residual_px=residual, outlier_mask=outlier,
         sigma_px=sigma, prior_used=prior_used, status=status, ok=h is not None,
+        structure=None if structure is None else np.asarray(structure, np.float64).reshape(-1, 3),
     )
 
 
@@ -386,18 +394,19 @@ def estimate_motion(
     use = PriorUse.NONE if prior is None else PriorUse.SEEDED
 
     def fail(
-        status: MotionStatus, n_feat: int, p0: np.ndarray, p1: np.ndarray, normal: np.ndarray | None = None
+        status: MotionStatus, n_feat: int, p0: np.ndarray, p1: np.ndarray, normal: np.ndarray | None = None,
+        shape: np.ndarray | None = None,
     ) -> MotionEstimate:
         if prior is not None and prior.confident and status != MotionStatus.SIZE_MISMATCH:
-            return _result(
-                np.asarray(prior.H, float), n_feat, p0, p1, PriorUse.STOOD_IN, status, config, edge_normal=normal
-            )
-        return _result(None, n_feat, p0, p1, use, status, config)
+            return _result(np.asarray(prior.H, float), n_feat, p0, p1, PriorUse.STOOD_IN, status, config,
+                           edge_normal=normal, structure=shape)
+        return _result(None, n_feat, p0, p1, use, status, config, structure=shape)
 
     if g0.shape != g1.shape:
         return fail(MotionStatus.SIZE_MISMATCH, 0, none2, none2)
     size = (g0.shape[1], g0.shape[0])
-    pts, normal = _select_corners(g0, config)
+    pts, structure = _select_corners(g0, config)
+    normal = _edge_normal(structure, config)
     n_feat = len(pts)
     if n_feat < config.min_features:
         return fail(MotionStatus.TOO_FEW_FEATURES, n_feat, none2, none2)
@@ -436,7 +445,7 @@ def estimate_motion(
             break
         # The selective way failed: the full way, on the same forward tracks, may yet succeed.
     if status != MotionStatus.OK:
-        return fail(status, n_feat, *tracked(True))
+        return fail(status, n_feat, *tracked(True), shape=structure[flow.ok])
 
     if prior is not None and prior.confident and use == PriorUse.SEEDED:
         bound = config.prior_max_disagreement_px
@@ -450,4 +459,4 @@ def estimate_motion(
                 judged = _judge(h, p0, p1, config, fits_prior, nrm)
             else:
                 use = PriorUse.REJECTED
-    return _result(h, n_feat, p0, p1, use, MotionStatus.OK, config, judged)
+    return _result(h, n_feat, p0, p1, use, MotionStatus.OK, config, judged, structure=structure[flow.ok])

@@ -62,6 +62,10 @@ class MotionEstimate:
     ``residual_px`` is its transfer error under ``H`` and ``outlier_mask`` marks residuals above
     k·sigma (eq. 1): the moving-target candidates. ``status`` is a ``tracking.motion.MotionStatus``
     (why vision did or did not produce ``H``), ``prior_used`` a ``tracking.motion.PriorUse``.
+    ``structure`` (None: not measured) is row i's gradient structure in the previous image: the
+    unit direction of its largest eigenvalue (the normal of an edge through it) and λmin/λmax
+    (0 on a straight edge, 1 on an isotropic corner), as (n, 3) ``nx, ny, ratio``: along which
+    direction LK could slide, what detection judges a cluster's motion by.
     """
 
     H: np.ndarray | None
@@ -75,11 +79,14 @@ class MotionEstimate:
     prior_used: str
     status: str
     ok: bool
+    structure: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         n = len(self.points_prev_px)
         shapes = {"points_prev_px": (n, 2), "points_cur_px": (n, 2), "residual_px": (n,),
                   "outlier_mask": (n,)}
+        if self.structure is not None:
+            shapes["structure"] = (n, 3)
         for name, shape in shapes.items():
             if np.shape(getattr(self, name)) != shape:
                 raise ValueError(
