@@ -236,8 +236,9 @@ def parse_seeds(text: str) -> tuple[int, ...]:
 
 
 def summarise_seeds(per_seed: dict[int, dict]) -> dict:
-    """One scenario's metrics over several seeds: the mean of each number (NaN where a seed has
-    none), the min and max of MOTA and IDF1, and the per-seed dicts under ``per_seed``."""
+    """One scenario's metrics over several seeds: the mean of each number over the seeds that
+    have it (NaN where none has), the min and max of MOTA and IDF1, and the per-seed dicts
+    under ``per_seed``."""
     first = next(iter(per_seed.values()))
     out: dict = {}
     for key, v in first.items():
