@@ -334,15 +334,17 @@ def _result(
     status: MotionStatus,
     config: MotionConfig,
     judged: _Judged | None = None,
-    edge_normal: np.ndarray | None = None,
     structure: np.ndarray | None = None,
 ) -> MotionEstimate:
+    """The estimate for tracks ``p0`` -> ``p1`` with their ``structure``; judged against ``h``
+    here (edge-like corners across their edge) unless ``judged`` already holds the result."""
     p0 = np.asarray(p0, np.float64).reshape(-1, 2)
     p1 = np.asarray(p1, np.float64).reshape(-1, 2)
     if h is None:
         residual, sigma, outlier = np.full(len(p0), np.nan), float("nan"), np.zeros(len(p0), bool)
     else:
-        residual, sigma, outlier = judged if judged is not None else _judge(h, p0, p1, config, None, edge_normal)
+        normal = None if structure is None else _edge_normal(np.asarray(structure, float).reshape(-1, 3), config)
+        residual, sigma, outlier = judged if judged is not None else _judge(h, p0, p1, config, None, normal)
     return MotionEstimate(
         H=h, n_features=n_features, n_inliers=int(np.count_nonzero(~outlier)) if h is not None else 0,
         points_prev_px=p0, points_cur_px=p1, residual_px=residual, outlier_mask=outlier,
@@ -394,12 +396,11 @@ def estimate_motion(
     use = PriorUse.NONE if prior is None else PriorUse.SEEDED
 
     def fail(
-        status: MotionStatus, n_feat: int, p0: np.ndarray, p1: np.ndarray, normal: np.ndarray | None = None,
-        shape: np.ndarray | None = None,
+        status: MotionStatus, n_feat: int, p0: np.ndarray, p1: np.ndarray, shape: np.ndarray | None = None,
     ) -> MotionEstimate:
         if prior is not None and prior.confident and status != MotionStatus.SIZE_MISMATCH:
             return _result(np.asarray(prior.H, float), n_feat, p0, p1, PriorUse.STOOD_IN, status, config,
-                           edge_normal=normal, structure=shape)
+                           structure=shape)
         return _result(None, n_feat, p0, p1, use, status, config, structure=shape)
 
     if g0.shape != g1.shape:
@@ -445,7 +446,7 @@ def estimate_motion(
             break
         # The selective way failed: the full way, on the same forward tracks, may yet succeed.
     if status != MotionStatus.OK:
-        return fail(status, n_feat, *tracked(True), shape=structure[flow.ok])
+        return fail(status, n_feat, *tracked(True)[:2], structure[flow.ok])
 
     if prior is not None and prior.confident and use == PriorUse.SEEDED:
         bound = config.prior_max_disagreement_px
