@@ -251,7 +251,10 @@ class DetectConfig:
     # pan-convoy and out-of-view unchanged. None: off.
     aperture_share: float | None = 0.9
     # Largest λmin/λmax of a corner that may slide: higher counts more of a vehicle's corners.
-    aperture_corner_ratio: float = 0.5
+    # Full system, seeds 0-3, MOTA summed over the 20 runs at 0.35 / 0.45 / 0.5: 7.98 / 8.20 /
+    # 8.09 (orbit 1.37 / 1.52 / 1.44), truck4 recall 0.27 / 0.27 / 0.18 (at 0.5 its truck, seen
+    # by its long sides, lost detections); detection within 0.005 of 0.5's on orbit and busy.
+    aperture_corner_ratio: float = 0.45
     # Largest |cos| between the motion and a sliding corner's edge normal (0.5: within 60° of the
     # edge's direction): higher counts corners the motion crosses at a steeper angle.
     aperture_max_cos: float = 0.5
