@@ -27,6 +27,7 @@ def test_defaults_are_valid_and_frozen():
     (LearningConfig, "max_lessons_per_frame", -1, "0 = no limit"),
     (LearningConfig, "max_births_per_frame", 1.5, "an int >= 0"),
     (ReacquireConfig, "scan_min_similarity", 1.0, "[0, 1)"),
+    (ReacquireConfig, "scan_defer_to_nearer", 1, "a bool"),
     (ReacquireConfig, "claim_similarity_margin", -0.1, "a number >= 0"),
     (ReacquireConfig, "claim_near_boxes", float("inf"), "a finite number >= 0"),
     (ReacquireConfig, "claim_near_min_similarity", 1.0, "in [0, 1)"),

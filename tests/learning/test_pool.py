@@ -300,3 +300,24 @@ def test_what_a_full_frame_scan_restores_stays_off_the_live_tracks() -> None:
             restored += 1
             assert float(iou_matrix(hit[None], live[None])[0, 0]) < bar
     assert restored >= 3  # where the live track leaves room, the car is still found
+
+
+def test_a_scan_does_not_restore_a_look_alike_that_another_lost_target_explains_better() -> None:
+    """pan-convoy: the car lost behind another comes back first; the scan of the one lost
+    ahead finds it (within reach), but the car should be far nearer to the other's predicted
+    position, so it is left to that target, whose own scan (or a claim) takes it."""
+    rng = np.random.default_rng(4)
+    bg = ground(rng)
+    one = car(rng)
+    at = (80, 132)  # just beside where track 2 (below) was lost; within track 1's reach
+    frame, truth = paste(bg, (one, at)), box(one, at)
+    rc = ReacquireConfig()
+    pool = _two_lost_cars(LearningConfig(), bg, one, one.copy())
+    d1, d2 = pool.lost[1].distance_boxes(truth), pool.lost[2].distance_boxes(truth)
+    assert d2 * rc.claim_distinct_ratio <= d1 and pool.lost[1].reachable(truth, rc)
+    assert pool.recapture(frame, ()) == [] and sorted(pool.lost) == [1, 2]  # track 1's turn: deferred
+    [(tid, hit)] = pool.recapture(frame, ())  # track 2's turn
+    assert tid == 2 and float(iou_matrix(hit[None], truth[None])[0, 0]) >= 0.5 and list(pool.lost) == [1]
+    # Without the deferral, track 1's scan takes the car.
+    pool = _two_lost_cars(LearningConfig(reacquire=ReacquireConfig(scan_defer_to_nearer=False)), bg, one, one.copy())
+    assert [t for t, _ in pool.recapture(frame, ())] == [1]

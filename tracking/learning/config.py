@@ -352,6 +352,12 @@ class ReacquireConfig:
     # scenarios (seed 0) the 2 on the right vehicle scored 0.735 and 0.842, 10 of the 11 on no
     # vehicle at all 0.654-0.712. Higher keeps phantoms out, lower re-captures sooner.
     scan_min_similarity: float = 0.72
+    # A scan's hit is not restored to its target when another lost target that could be it (as
+    # a claim would judge: within reach and similar enough) should be claim_distinct_ratio times
+    # nearer to it: the only look-alike back in view may be the car lost behind this one.
+    # pan-convoy, seed 0, frame 273: lost car 1's scan found car 2 (2.5 box lengths from where
+    # car 1 should be, 0.47 from where car 2 should), and both kept the other's ID.
+    scan_defer_to_nearer: bool = True
     # Where a lost target may be found: within reach_base_boxes + max_speed_boxes_s x (time
     # unseen) box lengths of its last box carried into the current image. A car at 50 km/h
     # covers ~3 lengths a second; larger re-captures after a wrong carry (no motion estimate),
@@ -382,6 +388,7 @@ class ReacquireConfig:
         _require(self, "live_iou", _finite(self.live_iou) and 0 <= self.live_iou < 1, "in [0, 1)")
         _require(self, "scan_min_similarity", _finite(self.scan_min_similarity) and 0 <= self.scan_min_similarity < 1,
                  "in [0, 1)")
+        _require(self, "scan_defer_to_nearer", isinstance(self.scan_defer_to_nearer, bool), "a bool")
         for n in ("reach_base_boxes", "max_speed_boxes_s"):
             _require(self, n, isinstance(getattr(self, n), numbers.Real) and getattr(self, n) >= 0, "a number >= 0 (inf: anywhere)")
 

@@ -44,7 +44,7 @@ from tracking.geometry import apply_homography, moves_against
 from tracking.kalman import carry_size, carry_state, homography_jacobian
 from tracking.learning.config import LearningConfig, ReacquireConfig
 from tracking.learning.experts import iou_with, should_learn
-from tracking.learning.patches import prepare
+from tracking.learning.patches import PreparedFrame, prepare
 from tracking.learning.search import search_fn
 from tracking.tracker import ClaimFn, SearchFn, Track, TrackState
 
@@ -258,6 +258,24 @@ class ModelPool:
 
     # ------------------------------------------------------------------ re-capture
 
+    def _nearer_lost(self, tid: int, box_xywh_px: np.ndarray, grey: np.ndarray | PreparedFrame) -> bool:
+        """Is there another lost target that could be ``box_xywh_px`` (within reach, looking
+        like it as a claim would need) and that should be ``claim_distinct_ratio`` times nearer
+        to it than ``tid``? A scan looks for one target over the whole frame: the only
+        look-alike back in view may be the car lost behind it, whose scan has not come round
+        yet (or which a detection will claim)."""
+        rc = self.config.reacquire
+        d = self.lost[tid].distance_boxes(box_xywh_px)
+        for oid, lt in self.lost.items():
+            if oid == tid or not lt.reachable(box_xywh_px, rc) or lt.outgrown(box_xywh_px, rc.claim_max_area_ratio):
+                continue
+            d_o = lt.distance_boxes(box_xywh_px)
+            if d_o * rc.claim_distinct_ratio <= d:
+                need = rc.claim_near_min_similarity if d_o <= rc.claim_near_boxes else rc.claim_min_similarity
+                if lt.model.similarity(grey, box_xywh_px) >= need:
+                    return True
+        return False
+
     def recapture(self, grey: np.ndarray, tracks: tuple[Track, ...]) -> list[tuple[int, np.ndarray]]:
         """One chunk of full-frame scan for the next lost targets; ``[(id, box)]`` found away
         from the live tracks (already moved back among the live models)."""
@@ -292,6 +310,8 @@ class ModelPool:
             # target beyond the tracking bar. Only the nearest group is judged; trying the next
             # ones as well gave more chances to a chance match (more phantoms, measured).
             if rc.scan_min_similarity and lt.model.similarity(pf, box) < rc.scan_min_similarity:
+                continue
+            if rc.scan_defer_to_nearer and self._nearer_lost(tid, box, pf):
                 continue
             self._probation[tid] = self._revive(tid, box)
             found.append((tid, box))
