@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 
 from tracking.learning.cascade import TargetModel
-from tracking.learning.config import FlowConfig
+from tracking.learning.config import FlowConfig, LearningConfig, NNConfig
 from tracking.learning.flow import median_flow
 from tracking.learning.search import locate, recapture, search_fn
 from tracking.tracker import Track, TrackState
@@ -79,6 +79,28 @@ def test_flow_takes_over_when_the_cascade_finds_nothing(scene):
     found, how = locate(model, cur, None, wrong_prediction)
     assert found is None and how == "none"
     np.testing.assert_array_equal(model.last_xywh_px, wrong_prediction)
+
+
+def test_flow_from_a_stale_box_must_land_where_the_target_was_predicted():
+    """pan-convoy: a track moved by detections it did not learn from kept a last box five
+    frames old; after a fast pan its flow followed another car 2 box lengths from the
+    (right) prediction. From a stale box the flow must pass the cascade's Parzen gate."""
+    rng = np.random.default_rng(0)
+    bg, tgt = ground(rng), car(rng)
+    # A cascade that accepts nothing, so every answer below is the flow's.
+    blind = LearningConfig(nn=NNConfig(threshold=0.999, gated_threshold=0.999))
+    prev, cur = paste(bg, (tgt, (100, 100))), paste(bg, (tgt, (104, 103)))
+    truth = box(tgt, (104, 103))
+    gate = NNConfig().parzen_sigma * 2  # box sizes per axis at the default minimum weight
+    for prediction, stale, found_it in ((box(tgt, (200, 40)), False, True), (box(tgt, (200, 40)), True, False),
+                                        (box(tgt, (104 + int(0.8 * gate * 30), 103)), True, True)):
+        model = TargetModel.init(prev, box(tgt, (100, 100)), np.random.default_rng(1), blind)
+        found, how = locate(model, cur, prev, prediction, stale=stale)
+        if found_it:
+            assert how == "flow" and np.abs(found - truth).max() < 1.0, (prediction, stale)
+        else:
+            assert found is None and how == "none"
+            np.testing.assert_array_equal(model.last_xywh_px, prediction)
 
 
 def test_recapture_scans_lost_models_on_one_shared_frame(scene):

@@ -321,3 +321,24 @@ def test_a_scan_does_not_restore_a_look_alike_that_another_lost_target_explains_
     # Without the deferral, track 1's scan takes the car.
     pool = _two_lost_cars(LearningConfig(reacquire=ReacquireConfig(scan_defer_to_nearer=False)), bg, one, one.copy())
     assert [t for t, _ in pool.recapture(frame, ())] == [1]
+
+
+def test_a_track_moved_without_a_lesson_searches_by_flow_only_near_its_prediction() -> None:
+    """After a frame a detection moved the track without a lesson (resized), the model's last
+    box is stale: its median flow is accepted only inside the Parzen gate of the prediction.
+    After an "Object" frame it is accepted anywhere (the flow is then the evidence)."""
+    rng = np.random.default_rng(0)
+    bg, the_car = ground(rng), car(rng)
+    blind = LearningConfig(nn=dataclasses.replace(LearningConfig().nn, threshold=0.999, gated_threshold=0.999))
+    at, then = (100, 100), (104, 103)
+    prev, cur = paste(bg, (the_car, at)), paste(bg, (the_car, then))
+    far = box(the_car, (200, 40))  # the prediction gone wrong
+    for action, found_it in ((TrackAction.CORRECT, True), (TrackAction.RESIZE, False)):
+        pool = ModelPool(blind)
+        pool.update(prev, (_track(1, box(the_car, at)),), (), 0)  # born
+        t = dataclasses.replace(_track(1, box(the_car, at)), action=action)
+        pool.update(prev, (t,), (), 40_000_000)
+        found = pool.search(cur, prev)(dataclasses.replace(_track(1, far), state=TrackState.COASTING))
+        assert (found is not None) == found_it, action
+        if found_it:
+            assert np.abs(np.asarray(found) - box(the_car, then)).max() < 1.0

@@ -125,6 +125,10 @@ class ModelPool:
         self._scan_cursor = 0
         self._frame = 0  # update() calls, the clock of ``_learnt_at``
         self._dt_s = 0.0  # this frame's time step (begin_frame): detections' flows are per frame
+        # IDs whose model's last box is not where the target was seen last frame (moved by
+        # detections without a lesson: resized, split; or a search found nothing): median flow
+        # from there must pass the Parzen gate (``search.locate``).
+        self._stale: set[int] = set()
         self._learnt_at: dict[int, int] = {}  # track ID -> frame of its last lesson (or birth)
         self.revived: list[int] = []  # IDs restored this frame (claims and scans), see begin_frame
         # Scan restorations no detection has confirmed yet: their lost state, still carried, to go
@@ -154,7 +158,7 @@ class ModelPool:
     # ------------------------------------------------------------------ tracker seams
 
     def search(self, grey: np.ndarray, prev_grey: np.ndarray | None) -> SearchFn:
-        return search_fn(self.models, grey, prev_grey)
+        return search_fn(self.models, grey, prev_grey, frozenset(self._stale))
 
     def claim(self, grey: np.ndarray) -> ClaimFn:
         rc, nn_thr = self.config.reacquire, self.config.nn.threshold
@@ -252,6 +256,8 @@ class ModelPool:
             lessons[t.id] = self.models[t.id].learn(grey, np.asarray(t.measured_xywh_px, float), others,
                                                     np.asarray(t.xywh_px, float))
             self._learnt_at[t.id] = self._frame
+        seen = {tracks[i].id for i in due}  # taught, born or observed: last box seen this frame
+        self._stale = {t.id for t in tracks if t.id in self.models and t.id not in seen and not t.searched}
         for tid in [tid for tid in self._learnt_at if tid not in self.models]:
             del self._learnt_at[tid]
         return lessons

@@ -10,12 +10,14 @@ frame's median flow starts. It never learns: only association "Object" decisions
 
 from __future__ import annotations
 
+from collections.abc import Set as AbstractSet
 from typing import Mapping
 
 import numpy as np
 
 from tracking.learning.cascade import TargetModel
 from tracking.learning.flow import median_flow
+from tracking.learning.nn import parzen_weight
 from tracking.learning.patches import PreparedFrame, prepare
 from tracking.tracker import SearchFn, Track
 
@@ -23,10 +25,14 @@ __all__ = ["search_fn", "locate", "recapture"]
 
 
 def locate(model: TargetModel, grey: np.ndarray, prev_grey: np.ndarray | None,
-           predicted_xywh_px: np.ndarray) -> tuple[np.ndarray | None, str]:
+           predicted_xywh_px: np.ndarray, stale: bool = False) -> tuple[np.ndarray | None, str]:
     """Where the target is in ``grey``: ``(box, "cascade" | "flow")`` or ``(None, "none")``.
 
-    Updates ``model.last_xywh_px`` (to the box found, else the prediction).
+    ``stale``: ``model.last_xywh_px``, where the median flow starts, is not where the target
+    was seen in the previous frame (detections moved the track without a lesson, or nothing
+    was found); the flow's result must then pass the cascade's Parzen gate around the
+    prediction too. Updates
+    ``model.last_xywh_px`` (to the box found, else the prediction).
     """
     pred = np.asarray(predicted_xywh_px, float).reshape(4)
     centre = pred[:2] + pred[2:] / 2
@@ -35,7 +41,12 @@ def locate(model: TargetModel, grey: np.ndarray, prev_grey: np.ndarray | None,
     if box is None and prev_grey is not None and model.last_xywh_px is not None:
         fc = model.config.flow
         moved = median_flow(prev_grey, grey, model.last_xywh_px, fc)
-        if moved is not None and (fc.min_similarity == 0 or model.similarity(grey, moved) >= fc.min_similarity):
+        # From a stale box (a fast pan has moved the view since) the flow may follow anything:
+        # it must land where the target was predicted to be. From last frame's box it is itself
+        # the evidence, and beats a prediction gone wrong (a car stopping at a junction).
+        nn = model.config.nn
+        if (moved is not None and (not stale or parzen_weight(moved, at, nn.parzen_sigma)[0] >= nn.parzen_min_weight)
+                and (fc.min_similarity == 0 or model.similarity(grey, moved) >= fc.min_similarity)):
             box, how = moved, "flow"
     if box is None:
         how = "none"
@@ -43,14 +54,16 @@ def locate(model: TargetModel, grey: np.ndarray, prev_grey: np.ndarray | None,
     return box, how
 
 
-def search_fn(models: Mapping[int, TargetModel], grey: np.ndarray, prev_grey: np.ndarray | None = None) -> SearchFn:
-    """A ``SearchFn`` for this frame: tracks without a model get None."""
+def search_fn(models: Mapping[int, TargetModel], grey: np.ndarray, prev_grey: np.ndarray | None = None,
+              stale: AbstractSet[int] = frozenset()) -> SearchFn:
+    """A ``SearchFn`` for this frame: tracks without a model get None; ``stale``: the IDs whose
+    model's last box is not where the target was seen last frame (see :func:`locate`)."""
 
     def search(track: Track) -> np.ndarray | None:
         model = models.get(track.id)
         if model is None:
             return None
-        return locate(model, grey, prev_grey, np.asarray(track.xywh_px, float))[0]
+        return locate(model, grey, prev_grey, np.asarray(track.xywh_px, float), track.id in stale)[0]
 
     return search
 
