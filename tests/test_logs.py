@@ -60,9 +60,10 @@ def offline_flight(tmp_path_factory) -> Path:
 def live_flight(tmp_path_factory) -> Path:
     d = tmp_path_factory.mktemp("live")
     rec = FlightRecorder(RecorderConfig(out_dir=d))
-    # The convoy enters at about frame 47 and takes ~30 frames to confirm; a real-time flight on a
-    # loaded machine starts late and drops frames (130 frames once confirmed nothing in CI).
-    assert run_builtin_demo("pan-convoy", n_frames=200, out=io.StringIO(), install_signal_handlers=False, recorder=rec) == 0
+    # out-of-view's first car is in view from frame 0 and confirmed by frame ~8 (pan-convoy's
+    # convoy enters at ~47 and confirms at ~67: a real-time flight on a loaded machine, starting
+    # late and dropping a fifth of its frames, twice confirmed nothing in CI, at 130 and 200 frames).
+    assert run_builtin_demo("out-of-view", n_frames=200, out=io.StringIO(), install_signal_handlers=False, recorder=rec) == 0
     assert rec.error is None
     return rec.path
 
