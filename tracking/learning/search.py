@@ -31,8 +31,7 @@ def locate(model: TargetModel, grey: np.ndarray, prev_grey: np.ndarray | None,
     ``stale``: ``model.last_xywh_px``, where the median flow starts, is not where the target
     was seen in the previous frame (detections moved the track without a lesson, or nothing
     was found); the flow's result must then pass the cascade's Parzen gate around the
-    prediction too. Updates
-    ``model.last_xywh_px`` (to the box found, else the prediction).
+    prediction too. Updates ``model.last_xywh_px`` (to the box found, else the prediction).
     """
     pred = np.asarray(predicted_xywh_px, float).reshape(4)
     centre = pred[:2] + pred[2:] / 2
