@@ -630,7 +630,8 @@ def _convoy_cut(pts: np.ndarray, flow: np.ndarray, grey: np.ndarray, config: Det
     """Where one cluster's corners (n, 2; residual flows (n, 2)) split into two vehicles, if
     anywhere: the longest link (of the ``_MAX_CUT_TRIES`` longest that qualify) of their
     minimum spanning tree, at least ``split_min_gap_px`` long, whose removal leaves two sides
-    of at least ``min_points`` corners with ground between them (at least ``split_min_ground_px`` by :func:`_band_ground_px`), seen along
+    of at least ``min_points`` corners with ground between them (at least
+    ``split_min_ground_px`` by :func:`_band_ground_px`), seen along
     whichever parts them most of the line through their centroids (a convoy's: the road), the
     cluster's motion and across it (cars side by side). A black car's roof between its ends,
     or a grey car's windows and shaded side, are not ground. Returns the mask of the side cut

@@ -340,16 +340,19 @@ def _result(
     here (edge-like corners across their edge) unless ``judged`` already holds the result."""
     p0 = np.asarray(p0, np.float64).reshape(-1, 2)
     p1 = np.asarray(p1, np.float64).reshape(-1, 2)
+    if structure is not None:
+        structure = np.asarray(structure, np.float64).reshape(-1, 3)
     if h is None:
         residual, sigma, outlier = np.full(len(p0), np.nan), float("nan"), np.zeros(len(p0), bool)
+    elif judged is not None:
+        residual, sigma, outlier = judged
     else:
-        normal = None if structure is None else _edge_normal(np.asarray(structure, float).reshape(-1, 3), config)
-        residual, sigma, outlier = judged if judged is not None else _judge(h, p0, p1, config, None, normal)
+        normal = None if structure is None else _edge_normal(structure, config)
+        residual, sigma, outlier = _judge(h, p0, p1, config, None, normal)
     return MotionEstimate(
         H=h, n_features=n_features, n_inliers=int(np.count_nonzero(~outlier)) if h is not None else 0,
         points_prev_px=p0, points_cur_px=p1, residual_px=residual, outlier_mask=outlier,
-        sigma_px=sigma, prior_used=prior_used, status=status, ok=h is not None,
-        structure=None if structure is None else np.asarray(structure, np.float64).reshape(-1, 3),
+        sigma_px=sigma, prior_used=prior_used, status=status, ok=h is not None, structure=structure,
     )
 
 
@@ -396,12 +399,12 @@ def estimate_motion(
     use = PriorUse.NONE if prior is None else PriorUse.SEEDED
 
     def fail(
-        status: MotionStatus, n_feat: int, p0: np.ndarray, p1: np.ndarray, shape: np.ndarray | None = None,
+        status: MotionStatus, n_feat: int, p0: np.ndarray, p1: np.ndarray, tracked_structure: np.ndarray | None = None,
     ) -> MotionEstimate:
         if prior is not None and prior.confident and status != MotionStatus.SIZE_MISMATCH:
             return _result(np.asarray(prior.H, float), n_feat, p0, p1, PriorUse.STOOD_IN, status, config,
-                           structure=shape)
-        return _result(None, n_feat, p0, p1, use, status, config, structure=shape)
+                           structure=tracked_structure)
+        return _result(None, n_feat, p0, p1, use, status, config, structure=tracked_structure)
 
     if g0.shape != g1.shape:
         return fail(MotionStatus.SIZE_MISMATCH, 0, none2, none2)
