@@ -864,6 +864,9 @@ class App:
             return
         if self.camera is not None:
             self.camera.set_target(status)  # reported now: learning from this frame changes nothing in it
+        with self._lock:  # what stats() says is what the camera reports, from the same instant
+            self._target_id = sel.track.id if sel.track is not None else None
+            self._target_state = sel.state
         processed_s = self._clock()
         try:
             result = self._pipeline.learn(result)
@@ -876,8 +879,6 @@ class App:
             self._n_done += 1
             self._n_confirmed = len(confirmed)
             self._track_ids.update(t.id for t in confirmed)
-            self._target_id = sel.track.id if sel.track is not None else None
-            self._target_state = sel.state
         if self._observer is not None:
             try:
                 self._observer(FrameReport(frame, result, sel, status, prior, received_s, processed_s))
