@@ -53,6 +53,9 @@ def write_section(path: Path, key: str, markdown: str) -> None:
 
 
 def _git_commit(cwd: Path) -> str:
+    """HEAD's short hash, marked when tracked files outside docs/ differ from it. docs/ is left
+    out: the benches write docs/benchmarks.md themselves, so every bench after the first of a
+    chain saw its own predecessors' tables as "uncommitted changes" to the code it measured."""
     try:
         out = subprocess.run(
             ["git", "rev-parse", "--short", "HEAD"], cwd=cwd, capture_output=True, text=True, timeout=5, check=False
@@ -63,8 +66,8 @@ def _git_commit(cwd: Path) -> str:
         return "unknown"
     commit = out.stdout.strip()
     dirty = subprocess.run(
-        ["git", "status", "--porcelain", "--untracked-files=no"], cwd=cwd, capture_output=True, text=True, timeout=5,
-        check=False,
+        ["git", "status", "--porcelain", "--untracked-files=no", "--", ".", ":(exclude)docs"], cwd=cwd,
+        capture_output=True, text=True, timeout=5, check=False,
     )
     return commit + (" (with uncommitted changes)" if dirty.returncode == 0 and dirty.stdout.strip() else "")
 

@@ -6,7 +6,9 @@ from pathlib import Path
 
 import pytest
 
-from bench.report import HEADER, provenance, write_section
+import subprocess
+
+from bench.report import HEADER, _git_commit, provenance, write_section
 
 
 def test_sections_are_created_replaced_and_kept_apart(tmp_path: Path) -> None:
@@ -37,3 +39,23 @@ def test_unbalanced_markers_and_bad_keys_are_refused(tmp_path: Path) -> None:
 def test_provenance_names_the_command() -> None:
     line = provenance("python -m bench.detect --no-real")
     assert "*Command:* `python -m bench.detect --no-real`" in line and "*Commit:*" in line and "*Machine:*" in line
+
+
+def test_the_commit_is_marked_dirty_by_code_changes_not_by_the_benchmark_page(tmp_path: Path) -> None:
+    def git(*args: str) -> str:
+        return subprocess.run(["git", "-c", "user.name=t", "-c", "user.email=t@localhost", *args], cwd=tmp_path,
+                              check=True, capture_output=True, text=True).stdout.strip()
+
+    git("init", "-q")
+    (tmp_path / "docs").mkdir()
+    (tmp_path / "docs" / "benchmarks.md").write_text("old tables\n")
+    (tmp_path / "code.py").write_text("x = 1\n")
+    git("add", ".")
+    git("commit", "-q", "-m", "first")
+    head = git("rev-parse", "--short", "HEAD")
+    assert _git_commit(tmp_path) == head
+    (tmp_path / "docs" / "benchmarks.md").write_text("tables an earlier bench of the chain wrote\n")
+    (tmp_path / "scratch.py").write_text("untracked\n")
+    assert _git_commit(tmp_path) == head
+    (tmp_path / "code.py").write_text("x = 2\n")
+    assert _git_commit(tmp_path) == f"{head} (with uncommitted changes)"
