@@ -341,14 +341,14 @@ class TargetSelector:
     def update(self, tracks: tuple[Track, ...], h_prev_to_cur: np.ndarray | None, t_s: float) -> Selection:
         """Advance by one frame's tracks; ``h_prev_to_cur`` carries a waiting region along."""
         live = {t.id: t for t in tracks}
-        published = [t for t in tracks if t.state in _PUBLISHED]
+        published = [t for t in tracks if t.state in _PUBLISHED and not t.probation]
         if self._region is not None:
             self._region = _carry(self._region, h_prev_to_cur)
             if self._point is not None:
                 self._point = tuple(apply_homography(h_prev_to_cur, np.array([self._point]))[0]) if h_prev_to_cur is not None else self._point  # type: ignore[assignment]
         if self.track_id is not None:
             t = live.get(self.track_id)
-            if t is not None and t.state in _PUBLISHED:
+            if t is not None and t.state in _PUBLISHED and not t.probation:
                 self._last_box = _xyxy(t.xywh_px)
                 return self._selection(t)
             self._lost(t_s)
@@ -874,7 +874,7 @@ class App:
             self._vision_error(e, frame, jpeg, now)
             return
         self._record(frame, jpeg, result, prior, sel, status, now)
-        confirmed = [t for t in result.tracks if t.state in _PUBLISHED]
+        confirmed = [t for t in result.tracks if t.state in _PUBLISHED and not t.probation]
         with self._lock:
             self._n_done += 1
             self._n_confirmed = len(confirmed)

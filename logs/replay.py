@@ -192,7 +192,8 @@ def replay(path: Path, override: dict | None = None, *, on_frame: Callable[[int]
     from logs.mot import format_track_line
     from logs.recorder import pipeline_image
     from tracking.pipeline import Pipeline, PipelineConfig
-    from tracking.tracker import PUBLISH_COAST_FRAMES, TrackState, published
+    from logs.review import published_tracks as recorded_published
+    from tracking.tracker import published
     from tracking.types import Frame
 
     rec = open_recorded(path)
@@ -205,8 +206,7 @@ def replay(path: Path, override: dict | None = None, *, on_frame: Callable[[int]
     for r in rec.recorded():
         out.frames += 1
         rec_tracks = (r.tracks or {}).get("tracks", [])
-        rec_pub = [t for t in rec_tracks if t["state"] == TrackState.CONFIRMED.value
-                   or (t["state"] == TrackState.COASTING.value and t["misses"] <= PUBLISH_COAST_FRAMES)]
+        rec_pub = recorded_published(r.tracks or {})
         out.recorded_ids.update(t["id"] for t in rec_pub)
         out.recorded_rows += len(rec_pub)
         out.recorded_tracks_rows += [format_track_line(r.index + 1, t["id"], t["xywh_px"], t["confidence"]) for t in rec_pub]

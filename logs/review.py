@@ -22,23 +22,26 @@ from logs import schemas as S
 from logs.mot import format_track_line
 from logs.reader import Flight, read_flight
 
-__all__ = ["published_rows", "gt_lines", "summarize", "format_summary", "write_tracks", "write_plot", "write_video", "SUMMARY_TOPICS"]
+__all__ = ["published_tracks", "published_rows", "gt_lines", "summarize", "format_summary", "write_tracks", "write_plot", "write_video", "SUMMARY_TOPICS"]
 
 SUMMARY_TOPICS = (S.TRACKS, S.MOTION, S.ATTITUDE, S.POSITION, S.MAVLINK_IN, S.MAVLINK_OUT, S.DIAGNOSTICS, S.GROUND_TRUTH,
                   S.VEHICLE_FIX, S.TARGETS_FIX)
 
 
-def _published(doc: dict) -> list[dict]:
+def published_tracks(doc: dict) -> list[dict]:
+    """A recorded /tracks message's published tracks, by ``tracking.tracker.published``'s rule
+    (records made before ``probation`` was recorded have none on probation)."""
     from tracking.tracker import PUBLISH_COAST_FRAMES
 
-    return [t for t in doc.get("tracks", []) if t["state"] == "confirmed" or (t["state"] == "coasting" and t["misses"] <= PUBLISH_COAST_FRAMES)]
+    return [t for t in doc.get("tracks", []) if not t.get("probation", False)
+            and (t["state"] == "confirmed" or (t["state"] == "coasting" and t["misses"] <= PUBLISH_COAST_FRAMES))]
 
 
 def published_rows(flight: Flight) -> list[str]:
     """The published tracks as MOTChallenge lines (frame 1-based = recorded frame index + 1)."""
     out = []
     for _, doc in flight.topic(S.TRACKS):
-        for t in _published(doc):
+        for t in published_tracks(doc):
             out.append(format_track_line(doc["frame_index"] + 1, t["id"], t["xywh_px"], t["confidence"]))
     return out
 
@@ -84,7 +87,7 @@ def _targets(flight: Flight, t0_ns: int) -> list[dict]:
     seen: dict[int, dict] = {}
     prev: set[int] = set()
     for t_ns, doc in flight.topic(S.TRACKS):
-        now = {t["id"] for t in _published(doc)}
+        now = {t["id"] for t in published_tracks(doc)}
         for tid in now:
             e = seen.setdefault(tid, {"id": tid, "first_frame": doc["frame_index"] + 1, "first_s": (t_ns - t0_ns) / 1e9, "frames": 0, "recaptures": 0})
             e["frames"] += 1
@@ -210,7 +213,7 @@ def write_plot(flight: Flight, path: Path) -> None:
     fig, ax = plt.subplots(1, 3, figsize=(16, 5))
     by_id: dict[int, list[tuple[float, float]]] = {}
     for t, doc in tracks:
-        for tr in _published(doc):
+        for tr in published_tracks(doc):
             x, y, w, h = tr["xywh_px"]
             by_id.setdefault(tr["id"], []).append(((t - t0) / 1e9, x + w / 2))
     for tid, pts in by_id.items():
@@ -266,7 +269,7 @@ def write_video(path_in: Path, path_out: Path, fps: float | None = None) -> int:
                 for x, y, w, h in m["detections"]["xywh_px"]:
                     cv2.rectangle(img, (int(x), int(y)), (int(x + w), int(y + h)), (180, 180, 180), 1)
             elif topic == S.TRACKS and img is not None:
-                for t in _published(m):
+                for t in published_tracks(m):
                     x, y, w, h = t["xywh_px"]
                     r, g, b = S.track_colour(t["id"])
                     c = (int(255 * b), int(255 * g), int(255 * r))

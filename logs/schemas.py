@@ -80,7 +80,8 @@ JSON_SCHEMAS: dict[str, dict] = {
         "tracks": {"type": "array", "items": {"type": "object", "properties": {
             "id": _INT, "state": {"type": "string"}, "xywh_px": _BOX, "velocity_px_s": {"type": "array", "items": _NUM},
             "confidence": _NUM, "age_frames": _INT, "hits": _INT, "misses": _INT, "coast_s": _NUM,
-            "action": {"type": "string"}, "searched": {"type": "boolean"}}}}},
+            "action": {"type": "string"}, "searched": {"type": "boolean"},
+            "probation": {"type": "boolean", "description": "a scan's restoration no detection has measured yet: not published"}}}}},
         ("frame_index", "t_ns", "tracks")),
     DETECTIONS: _obj("uav_companion.Detections", {**_FRAME, "blobs": _SOA, "detections": _SOA}, ("frame_index", "t_ns")),
     MOTION: _obj("uav_companion.Motion", {
@@ -189,7 +190,8 @@ def tracks_doc(frame_index: int, t_ns: int, tracks: Iterable, **extra: Any) -> d
     return {"frame_index": frame_index, "t_ns": t_ns, **extra, "tracks": [
         {"id": t.id, "state": t.state.value, "xywh_px": list(t.xywh_px), "velocity_px_s": list(t.velocity_px_s),
          "confidence": t.confidence, "age_frames": t.age_frames, "hits": t.hits, "misses": t.misses, "coast_s": t.coast_s,
-         "action": getattr(t.action, "value", str(t.action)), "searched": t.searched} for t in tracks]}
+         "action": getattr(t.action, "value", str(t.action)), "searched": t.searched,
+         "probation": bool(getattr(t, "probation", False))} for t in tracks]}
 
 
 def _soa(d) -> dict:

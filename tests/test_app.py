@@ -95,6 +95,13 @@ def test_selector_point_stop_and_policies() -> None:
     assert largest.update(tracks, None, 0.2).track is None  # once told to stop, the policy stays quiet
 
 
+def test_selector_ignores_a_scans_restoration_until_a_detection_confirms_it() -> None:
+    sel = TargetSelector(SelectionPolicy.FIRST)
+    candidate = dataclasses.replace(_track(3, (100, 100, 20, 10)), probation=True)
+    assert sel.update((candidate,), None, 0.0).track is None  # not shown, so not selected
+    assert sel.update((dataclasses.replace(candidate, probation=False),), None, 0.1).track.id == 3
+
+
 def test_config_validation_names_the_field() -> None:
     with pytest.raises(ValueError, match="AppConfig.progress_interval_s"):
         AppConfig(source="sim:orbit", progress_interval_s=0.2)

@@ -328,6 +328,21 @@ def test_review_of_a_real_time_flight_counts_mavlink_and_telemetry(live_flight: 
     assert s["telemetry"][S.ATTITUDE]["rate_hz"] > 20 and s["latency_ms"]["median"] > 0
 
 
+def test_a_recorded_scan_restoration_on_probation_is_not_among_the_published() -> None:
+    from logs.review import published_tracks
+    from logs.schemas import tracks_doc
+    from tracking.tracker import Track, TrackState
+
+    shown = Track(1, TrackState.CONFIRMED, (10.0, 10.0, 20.0, 10.0), (0.0, 0.0), 1.0, 10, 10, 0, 0.0)
+    candidate = Track(2, TrackState.CONFIRMED, (50.0, 10.0, 20.0, 10.0), (0.0, 0.0), 1.0, 1, 1, 0, 0.0, probation=True)
+    doc = json.loads(json.dumps(tracks_doc(0, 0, (shown, candidate))))
+    assert [t["probation"] for t in doc["tracks"]] == [False, True]
+    assert [t["id"] for t in published_tracks(doc)] == [1]
+    for t in doc["tracks"]:  # a record made before the field existed: nothing was on probation
+        del t["probation"]
+    assert [t["id"] for t in published_tracks(doc)] == [1, 2]
+
+
 def test_bad_flight_files_are_one_line_errors(tmp_path: Path) -> None:
     junk = tmp_path / "junk.mcap"
     junk.write_bytes(b"not an mcap file")

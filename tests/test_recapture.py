@@ -13,7 +13,7 @@ from tracking.evaluation import recapture_events
 from tracking.learning.config import ReacquireConfig
 from tracking.learning.pool import LostTarget
 from tracking.track_config import TrackerConfig
-from tracking.tracker import Tracker, TrackState
+from tracking.tracker import Tracker, TrackState, published
 from tracking.types import Detections
 
 
@@ -180,6 +180,21 @@ def test_a_scan_restoration_no_detection_confirms_goes_back_to_the_lost_after_it
     for _ in range(20):
         trk.update(_dets(), np.eye(3), 0.04, (640, 480), search=search)
     assert [t.id for t in trk.tracks] == [7]
+
+
+def test_a_scan_restoration_is_published_only_once_a_detection_measures_it() -> None:
+    """The full-frame scan offers chance look-alikes on static texture: its restoration is a
+    candidate, in the tracker but not shown, until a motion detection confirms it."""
+    box = np.array([200, 200, 20, 10.0])
+    trk = Tracker(TrackerConfig(restore_probation_s=1.0), ids=itertools.count(1))
+    trk.restore(5, box)
+    for _ in range(3):
+        trk.update(_dets(), np.eye(3), 0.04, (640, 480), search=lambda t: box)
+        (five,) = trk.tracks
+        assert five.id == 5 and five.state is TrackState.CONFIRMED and five.probation
+        assert published(trk.tracks) == []
+    trk.update(_dets(tuple(box)), np.eye(3), 0.04, (640, 480), search=lambda t: box)
+    assert [(t.id, t.probation) for t in published(trk.tracks)] == [(5, False)]
 
 
 def test_a_detection_takes_over_the_id_of_a_scans_unconfirmed_restoration() -> None:

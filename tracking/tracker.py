@@ -66,6 +66,9 @@ class Track:
     # is carried on. The filter's own jumps with every box, and slows as the box is clipped
     # at the border where the target leaves the view.
     travel_velocity_px_s: tuple[float, float] | None = None
+    # Restored under a lost target's ID by a full-frame scan, and not measured by a motion
+    # detection since (TrackerConfig.restore_probation_s): a candidate, not yet shown.
+    probation: bool = False
 
 
 # Given a predicted track the association did not correct, return a measured xywh_px box or None.
@@ -126,7 +129,7 @@ class _Entry:
         return Track(self.id, self.state, tuple(float(v) for v in self.filt.xywh_px),
                      tuple(float(v) for v in self.filt.velocity_px_s), sum(self.recent) / window,
                      self.age, self.hits, self.misses, self.coast_s, self.action, self.searched, self.measured,
-                     travel)
+                     travel, self.probation)
 
 
 def _inside(xywh_px: np.ndarray, image_size: tuple[int, int]) -> bool:
@@ -347,9 +350,15 @@ Measured on egtest01: with 5 frames the target is "lost" at its first 6-frame de
 
 
 def published(tracks: tuple[Track, ...], max_coast_frames: int = PUBLISH_COAST_FRAMES) -> list[Track]:
-    """The tracks shown to the outside (``--tracks-out``, MAVLink): confirmed ones, and coasting
-    ones for at most ``max_coast_frames`` frames."""
+    """The tracks shown to the outside (``--tracks-out``, MAVLink, the record): confirmed ones,
+    and coasting ones for at most ``max_coast_frames`` frames; not a scan's restoration until a
+    motion detection has measured it (``Track.probation``). The full-frame scan offers chance
+    look-alikes on static texture, which the probation ends after a second; shown meanwhile,
+    each was a second of a false target (full system, bench.track's clips, seeds 0-3: MOTA
+    summed over the 20 runs 8.29 -> 8.77, IDF1 11.45 -> 11.60, none worse; out-of-view's
+    re-captures as before, the true ones shown from the detection that confirms them)."""
     return [
         t for t in tracks
-        if t.state is TrackState.CONFIRMED or (t.state is TrackState.COASTING and t.misses <= max_coast_frames)
+        if not t.probation
+        and (t.state is TrackState.CONFIRMED or (t.state is TrackState.COASTING and t.misses <= max_coast_frames))
     ]
