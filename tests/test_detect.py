@@ -73,7 +73,7 @@ def test_flow_weight_splits_neighbours_moving_apart() -> None:
     rng = np.random.default_rng(2)
     pts = np.vstack([blob(rng, (200.0, 200.0, 10.0, 16.0)), blob(rng, (214.0, 200.0, 10.0, 16.0))])
     flow = np.vstack([np.tile([5.0, 0.0], (8, 1)), np.tile([-5.0, 0.0], (8, 1))])
-    assert len(cluster_outliers(pts, flow, replace(CFG, flow_weight=0.0), SIZE)) == 1
+    assert len(cluster_outliers(pts, flow, replace(CFG, flow_weight=0.0, split_flow_min_px=None), SIZE)) == 1
     assert len(cluster_outliers(pts, flow, replace(CFG, flow_weight=4.0), SIZE)) == 2
 
 
@@ -499,6 +499,79 @@ def test_one_car_whose_body_is_the_roads_shade_is_not_split() -> None:
     assert len(cluster_outliers(pts, flow, replace(cfg, eps_px=30.0), (320, 240), (flat, flat, _EYE))) == 2
 
 
+def _rigid(rng: np.random.Generator, xywh: tuple[float, float, float, float], n: int, flow: tuple[float, float],
+           noise_px: float = 0.1) -> tuple[np.ndarray, np.ndarray]:
+    """``n`` corners of one vehicle (:func:`blob`) and their flows: its own, plus LK's noise."""
+    return blob(rng, xywh, n), np.asarray(flow) + rng.normal(0.0, noise_px, (n, 2))
+
+
+def test_cars_overlapping_at_different_speeds_are_split_by_their_flows() -> None:
+    # Seen obliquely, a car in the far lane is half hidden behind the truck in the near one:
+    # their hulls overlap, with no ground between, but the car is 0.8 px/frame slower.
+    rng = np.random.default_rng(3)
+    car, truck = (100.0, 100.0, 36.0, 17.0), (105.0, 110.0, 77.0, 31.0)
+    (pa, fa), (pb, fb) = _rigid(rng, car, 10, (2.6, 0.0)), _rigid(rng, truck, 14, (3.4, 0.0))
+    pts, flow = np.vstack([pa, pb]), np.vstack([fa, fb])
+    merged = cluster_outliers(pts, flow, replace(_NO_REFINE, split_flow_min_px=None), (320, 240))
+    np.testing.assert_allclose(merged.xywh_px, [(100, 100, 82, 41)])  # one cluster without the split
+    d = cluster_outliers(pts, flow, _NO_REFINE, (320, 240))
+    np.testing.assert_allclose(d.xywh_px[np.argsort(d.xywh_px[:, 1])], [car, truck])
+    np.testing.assert_allclose(d.flow_px[np.argsort(d.xywh_px[:, 1])], [fa.mean(axis=0), fb.mean(axis=0)])
+
+
+def test_one_vehicles_noisy_flows_and_a_small_cars_lagging_outline_are_not_split() -> None:
+    rng = np.random.default_rng(4)
+    pts, flow = _rigid(rng, (100.0, 100.0, 40.0, 20.0), 30, (3.0, 0.0), noise_px=0.15)
+    assert len(cluster_outliers(pts, flow, _NO_REFINE, (320, 240))) == 1
+    # An 11x26 px car: 4 corners on its body, 4 on its outline tracking a mix of car and road.
+    # Two groups 0.5 px apart, but fewer than split_flow_min_points a side.
+    pts = blob(rng, (100.0, 100.0, 11.0, 26.0), 8)
+    flow = np.vstack([np.tile((0.0, -2.1), (4, 1)), np.tile((0.0, -1.6), (4, 1))]) + rng.normal(0, 0.03, (8, 2))
+    assert CFG.split_flow_min_points > 4
+    assert len(cluster_outliers(pts, flow, _NO_REFINE, (320, 240))) == 1
+    assert len(cluster_outliers(pts, flow, replace(_NO_REFINE, split_flow_min_points=3), (320, 240))) == 2
+
+
+def test_sides_of_a_flow_cut_keep_their_hulls_when_refining() -> None:
+    # Both cars change the difference image in one connected blob: fitted to it, each side
+    # would grow back into the pair.
+    rng = np.random.default_rng(5)
+    prev = _road([((100, 100, 136, 117), 40.0), ((105, 110, 182, 141), 230.0)])
+    cur = _road([((103, 100, 139, 117), 40.0), ((108, 110, 185, 141), 230.0)])
+    (pa, fa), (pb, fb) = _rigid(rng, (103.0, 100.0, 36.0, 17.0), 10, (2.6, 0.0)), \
+        _rigid(rng, (108.0, 110.0, 77.0, 31.0), 14, (3.4, 0.0))
+    d = cluster_outliers(np.vstack([pa, pb]), np.vstack([fa, fb]), CFG, (320, 240), (prev, cur, _EYE))
+    assert len(d) == 2
+    pad = CFG.pad_px
+    np.testing.assert_allclose(d.xywh_px[np.argsort(d.xywh_px[:, 1])],
+                               [(103 - pad, 100 - pad, 36 + 2 * pad, 17 + 2 * pad),
+                                (108 - pad, 110 - pad, 77 + 2 * pad, 31 + 2 * pad)])
+
+
+def test_cars_side_by_side_in_dim_light_are_told_apart_by_their_speeds() -> None:
+    """Against the simulator's truth, from the real front end: occlusion (seed 0) at frames
+    335-345, dimmed, three vehicles in two lanes at 9, 11 and 12.5 m/s overlap in the image;
+    the slowest, half hidden behind the truck, gets its own detection once flows split them."""
+    from sitl import scenarios
+    from sitl.render import Simulator
+    from tracking.config import MotionConfig
+    from tracking.motion import estimate_motion
+
+    sim = Simulator(scenarios.build("occlusion", seed=0, n_frames=346))
+    frames = [sim.render(k) for k in range(335, 346)]
+    greys = [cv2.cvtColor(f.image_bgr, cv2.COLOR_BGR2GRAY) for f in frames]
+    found = {"split": 0, "merged": 0}
+    for k in range(1, len(greys)):
+        motion = estimate_motion(greys[k - 1], greys[k], MotionConfig())
+        t = frames[k].truth
+        car = t.xywh_px[list(t.ids).index(1)]
+        assert t.visibility[list(t.ids).index(1)] > 0.5 and t.speed_m_s[list(t.ids).index(1)] == pytest.approx(9.0)
+        for name, cfg in (("split", CFG), ("merged", replace(CFG, split_flow_min_px=None))):
+            d = detect_moving(motion, cfg, SIZE, greys[k - 1], greys[k])
+            found[name] += bool(len(d)) and iou_matrix(d.xywh_px, car[None]).max() >= 0.3
+    assert found["split"] >= 8 and found["merged"] == 0, found
+
+
 def test_the_spanning_tree_is_minimal_and_rooted() -> None:
     import scipy.sparse.csgraph
 
@@ -520,7 +593,9 @@ def test_the_spanning_tree_is_minimal_and_rooted() -> None:
 def test_fragment_settings_are_validated_by_name() -> None:
     for field, bad in (("merge_fragments", 1), ("merge_max_gap_px", -1.0), ("merge_flow_tol_px", float("nan")),
                        ("merge_flow_rel", -0.1), ("merge_min_contrast", float("inf")), ("split_convoys", 0),
-                       ("split_min_gap_px", 0.0), ("split_min_ground_px", float("nan")), ("split_ground_tol", -0.1)):
+                       ("split_min_gap_px", 0.0), ("split_min_ground_px", float("nan")), ("split_ground_tol", -0.1),
+                       ("split_flow_min_px", 0.0), ("split_flow_min_px", float("inf")), ("split_flow_ratio", -1.0),
+                       ("split_flow_min_points", 0), ("split_flow_min_points", 2.5)):
         with pytest.raises(ValueError, match=f"DetectConfig.{field}"):
             DetectConfig(**{field: bad})
     for bad in (0, 2.5, True):

@@ -238,6 +238,31 @@ class DetectConfig:
     # -> 87.8 %; pan-convoy recall 0.87 / 0.89 -> 0.87 / 0.91, occlusion 0.65 / 0.65 -> 0.66
     # / 0.67); at 0.30 occlusion's cars are cut (precision 0.77 -> 0.73).
     split_ground_tol: float = 0.16
+    # Split a cluster whose corners' residual flows form two rigid motions: cars side by side,
+    # or one hiding part of its neighbour seen obliquely, overlap in the image with no ground
+    # between them but drive at their own speeds (occlusion: lanes at 9, 11 and 12.5 m/s, 0.5-0.9
+    # px/frame apart; each car's corners within ~0.2 px of its flow). The flows are projected on
+    # their main direction of variation and split where the two groups' means lie furthest
+    # apart for their sizes (Otsu's criterion); the split is kept when the means differ by
+    # split_flow_min_px and by split_flow_ratio times the spread within the groups, with at
+    # least split_flow_min_points corners a side. Corners on a car's outline track a mix of car
+    # and road, so a small car's flows can part into such groups too (out-of-view's 11x26 px
+    # cars, 6-8 corners, groups 0.4-1.0 px apart): the side minimum is what keeps those whole.
+    # Detection precision / recall (first 300 frames, seeds 0 / 1), off -> on: occlusion 0.77 /
+    # 0.65 -> 0.82 / 0.73 and 0.75 / 0.64 -> 0.78 / 0.68, busy 0.77 / 0.56 -> 0.78 / 0.58 and
+    # 0.79 / 0.55 -> 0.79 / 0.55, the others within 0.003 (3 corners a side: out-of-view 0.98
+    # / 0.93 -> 0.96 / 0.91). Full system, seeds 0-3, MOTA / IDF1 summed over the 20 runs: 8.77
+    # / 11.60 -> 8.92 / 11.64 (occlusion +0.23 / +0.05; pan-convoy seed 3 -0.05, orbit -0.02),
+    # but occlusion's look-alike ID switches 30 -> 54: vehicles a merged blob had hidden are
+    # tracked now, and their tracks swap where the split fails for some frames. Looser (0.3 /
+    # 3.0): 8.04 / 11.14; stricter (0.5 / 5.0): busy up, occlusion down, 8.25 / 11.47 (before
+    # scan restorations were hidden until confirmed). None: off.
+    split_flow_min_px: float | None = 0.4
+    # Separation needed, in within-group standard deviations: lower splits more pairs, and
+    # more single vehicles whose outline corners lag.
+    split_flow_ratio: float = 4.0
+    # Fewest corners on either side of a flow split: lower splits small cars with lagging outlines.
+    split_flow_min_points: int = 5
     # Drop a cluster when at least this share of its corners may be sliding along an edge
     # (λmin/λmax below aperture_corner_ratio, the cluster's motion within acos(aperture_max_cos)
     # of the edge): the ends of lane dashes and thin lines, where LK slides along the line and
@@ -290,6 +315,13 @@ class DetectConfig:
         for n in ("split_min_gap_px", "split_min_ground_px", "split_ground_tol"):
             _require(self, n, isinstance(getattr(self, n), numbers.Real) and math.isfinite(getattr(self, n))
                      and getattr(self, n) > 0, "a finite number > 0")
+        _require(self, "split_flow_min_px", self.split_flow_min_px is None or (
+            isinstance(self.split_flow_min_px, numbers.Real) and math.isfinite(self.split_flow_min_px)
+            and self.split_flow_min_px > 0), "None or a finite number > 0")
+        _require(self, "split_flow_ratio", isinstance(self.split_flow_ratio, numbers.Real)
+                 and math.isfinite(self.split_flow_ratio) and self.split_flow_ratio >= 0, "a finite number >= 0")
+        _require(self, "split_flow_min_points", _int(self.split_flow_min_points) and self.split_flow_min_points >= 1,
+                 "an int >= 1")
         for n in ("merge_max_gap_px", "merge_flow_tol_px", "merge_flow_rel", "merge_min_contrast"):
             _require(self, n, isinstance(getattr(self, n), numbers.Real) and math.isfinite(getattr(self, n)) and getattr(self, n) >= 0, "a finite number >= 0")
         def share(v: object) -> bool:

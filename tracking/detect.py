@@ -714,6 +714,59 @@ def _split_convoys(labels: np.ndarray, pts: np.ndarray, flow: np.ndarray, on_sha
     return out
 
 
+def _flow_cut(flow: np.ndarray, config: DetectConfig) -> np.ndarray | None:
+    """Where one cluster's (n, 2) residual flows part into two rigid motions, if anywhere
+    (``DetectConfig.split_flow_min_px``): projected on their main direction of variation, the
+    flows are split in two where the groups' means lie furthest apart for their sizes (Otsu's
+    criterion), at least ``split_flow_min_points`` a side; kept when the means differ by
+    ``split_flow_min_px`` and by ``split_flow_ratio`` times the pooled standard deviation
+    within the groups. Not the widest gap: corners on a car's outline track a mix of car and
+    road, so a few flows fall between two cars' and no gap is clean. Returns the mask of one
+    side, or None."""
+    n, side_min = len(flow), config.split_flow_min_points
+    if n < 2 * side_min:
+        return None
+    d = flow - flow.mean(axis=0)
+    _, vectors = np.linalg.eigh(d.T @ d)
+    t = d @ vectors[:, 1]  # along the direction the flows vary most
+    order = np.argsort(t, kind="stable")
+    s = t[order]
+    k = np.arange(side_min, n - side_min + 1)  # the k slowest (along that direction) on one side
+    c1, c2 = np.cumsum(s), np.cumsum(s * s)
+    m1 = c1[k - 1] / k
+    m2 = (c1[-1] - c1[k - 1]) / (n - k)
+    j = int(np.argmax(k * (n - k) * (m2 - m1) ** 2))
+    within_var = max((c2[-1] - k[j] * m1[j] ** 2 - (n - k[j]) * m2[j] ** 2) / (n - 2), 0.0)
+    apart = m2[j] - m1[j]
+    if apart < config.split_flow_min_px or apart < config.split_flow_ratio * math.sqrt(within_var):
+        return None
+    side = np.zeros(n, bool)
+    side[order[k[j]:]] = True
+    return side
+
+
+def _split_flows(labels: np.ndarray, flow: np.ndarray, config: DetectConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Labels with clusters holding several rigid motions split (:func:`_flow_cut`), each side
+    cut again until no cut is left; and the mask of the corners whose cluster was cut."""
+    out = labels.copy()
+    n = int(labels.max()) + 1
+    clustered = np.flatnonzero(labels >= 0)
+    clustered = clustered[np.argsort(labels[clustered], kind="stable")]
+    counts = np.bincount(labels[clustered], minlength=n)
+    work = [m for m in np.split(clustered, np.cumsum(counts)[:-1]) if len(m) >= 2 * config.split_flow_min_points]
+    was_cut = np.zeros(len(labels), bool)
+    while work:
+        members = work.pop()
+        cut = _flow_cut(flow[members], config)
+        if cut is None:
+            continue
+        was_cut[members] = True
+        out[members[cut]] = n
+        n += 1
+        work += [members[~cut], members[cut]]
+    return out, was_cut
+
+
 def _drop_sliding(labels: np.ndarray, flow: np.ndarray, structure: np.ndarray, config: DetectConfig) -> np.ndarray:
     """Labels with the clusters unlabelled (-1) whose corners nearly all may be sliding along an
     edge in the cluster's direction of motion (``DetectConfig.aperture_share``): LK on the end
@@ -761,6 +814,10 @@ def cluster_outliers(
     ``refine_max_points`` members, fitted when its mean residual flow is at least
     ``refine_fit_speed_px``; kept when it is at least
     ``border_margin_px`` inside the border and its sides are within [min_size_px, max_size_px].
+    Given ``frames`` and ``split_convoys``, clusters spanning ground between vehicles are cut
+    (:func:`_split_convoys`); with ``split_flow_min_px``, clusters holding two rigid motions
+    (:func:`_split_flows`: vehicles side by side at different speeds), whose sides keep their
+    corners' hull (refining would grow each into their shared blob).
     Given each corner's ``structure`` (``MotionEstimate.structure``), a cluster whose corners
     nearly all could be sliding along an edge is dropped (:func:`_drop_sliding`).
     ``score`` is the members' mean residual flow magnitude (px/frame): how clearly the blob
@@ -788,6 +845,9 @@ def cluster_outliers(
         on_shadow[labels >= 0] = shadow_at(pts[labels >= 0], *frames, config)
     if frames is not None and config.split_convoys:
         labels = _split_convoys(labels, pts, flow, on_shadow, frames[1], config)
+    flow_cut = np.zeros(len(pts), bool)  # corners of clusters split by flow
+    if config.split_flow_min_px is not None:
+        labels, flow_cut = _split_flows(labels, flow, config)
     if structure is not None and config.aperture_share is not None:
         labels = _drop_sliding(labels, flow, np.asarray(structure, float).reshape(-1, 3)[finite], config)
     w, h = image_size
@@ -804,6 +864,8 @@ def cluster_outliers(
     reach = min(config.refine_max_baseline, len(history) + 1)  # how far back a blob may be differenced
     fast = np.hypot(mean_flow[:, 0], mean_flow[:, 1]) * reach >= config.refine_fit_speed_px
     refine = ((n_used <= config.refine_max_points) | fast) if frames is not None and config.refine else np.zeros(n_clusters, bool)
+    # A flow cut's sides share one difference blob, which would grow each back to the whole.
+    refine &= np.bincount(labels[clustered & flow_cut], minlength=n_clusters) == 0
     if refine.any():
         hulls[refine] = refine_boxes(hulls[refine], mean_flow[refine], *frames, config, np.hstack([lo, hi])[refine],
                                      history)
