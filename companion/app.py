@@ -94,6 +94,11 @@ _LIVE_KINDS = frozenset({"v4l2", "rtsp", "live"})  # timed by CLOCK_MONOTONIC, i
 _PUBLISHED = (TrackState.CONFIRMED, TrackState.COASTING)
 
 
+def _shown(t: Track) -> bool:
+    """Confirmed or coasting, and not a scan's restoration no detection has confirmed yet."""
+    return t.state in _PUBLISHED and not t.probation
+
+
 class SelectionPolicy(str, Enum):
     """Which track to report while no ground station has designated one."""
 
@@ -341,14 +346,14 @@ class TargetSelector:
     def update(self, tracks: tuple[Track, ...], h_prev_to_cur: np.ndarray | None, t_s: float) -> Selection:
         """Advance by one frame's tracks; ``h_prev_to_cur`` carries a waiting region along."""
         live = {t.id: t for t in tracks}
-        published = [t for t in tracks if t.state in _PUBLISHED and not t.probation]
+        published = [t for t in tracks if _shown(t)]
         if self._region is not None:
             self._region = _carry(self._region, h_prev_to_cur)
             if self._point is not None:
                 self._point = tuple(apply_homography(h_prev_to_cur, np.array([self._point]))[0]) if h_prev_to_cur is not None else self._point  # type: ignore[assignment]
         if self.track_id is not None:
             t = live.get(self.track_id)
-            if t is not None and t.state in _PUBLISHED and not t.probation:
+            if t is not None and _shown(t):
                 self._last_box = _xyxy(t.xywh_px)
                 return self._selection(t)
             self._lost(t_s)
@@ -874,7 +879,7 @@ class App:
             self._vision_error(e, frame, jpeg, now)
             return
         self._record(frame, jpeg, result, prior, sel, status, now)
-        confirmed = [t for t in result.tracks if t.state in _PUBLISHED and not t.probation]
+        confirmed = [t for t in result.tracks if _shown(t)]
         with self._lock:
             self._n_done += 1
             self._n_confirmed = len(confirmed)
