@@ -682,6 +682,15 @@ def _convoy_cut(pts: np.ndarray, flow: np.ndarray, grey: np.ndarray, config: Det
     return None
 
 
+def _members(labels: np.ndarray, among: np.ndarray, n: int, at_least: int) -> list[np.ndarray]:
+    """The corners (indices, ascending) of each of clusters 0..n-1 among the ``among`` mask,
+    for the clusters with at least ``at_least`` of them: the work list of a recursive cut."""
+    idx = np.flatnonzero(among)
+    idx = idx[np.argsort(labels[idx], kind="stable")]
+    counts = np.bincount(labels[idx], minlength=n)
+    return [m for m in np.split(idx, np.cumsum(counts)[:-1]) if len(m) >= at_least]
+
+
 def _split_convoys(labels: np.ndarray, pts: np.ndarray, flow: np.ndarray, on_shadow: np.ndarray,
                    grey: np.ndarray, config: DetectConfig) -> np.ndarray:
     """Labels with clusters that hold several vehicles split (``DetectConfig.split_convoys``):
@@ -693,10 +702,7 @@ def _split_convoys(labels: np.ndarray, pts: np.ndarray, flow: np.ndarray, on_sha
     n = int(labels.max()) + 1
     # Judged on the corners off shadows (a shadow fills the road between two cars); those on
     # one go with their nearest corner that is not.
-    solid = np.flatnonzero((labels >= 0) & ~on_shadow)
-    solid = solid[np.argsort(labels[solid], kind="stable")]
-    counts = np.bincount(labels[solid], minlength=n)
-    work = [m for m in np.split(solid, np.cumsum(counts)[:-1]) if len(m) >= 2 * config.min_points]
+    work = _members(labels, (labels >= 0) & ~on_shadow, n, 2 * config.min_points)
     cut_clusters = set()
     while work:
         members = work.pop()
@@ -750,10 +756,7 @@ def _split_flows(labels: np.ndarray, flow: np.ndarray, config: DetectConfig) -> 
     cut again until no cut is left; and the mask of the corners whose cluster was cut."""
     out = labels.copy()
     n = int(labels.max()) + 1
-    clustered = np.flatnonzero(labels >= 0)
-    clustered = clustered[np.argsort(labels[clustered], kind="stable")]
-    counts = np.bincount(labels[clustered], minlength=n)
-    work = [m for m in np.split(clustered, np.cumsum(counts)[:-1]) if len(m) >= 2 * config.split_flow_min_points]
+    work = _members(labels, labels >= 0, n, 2 * config.split_flow_min_points)
     was_cut = np.zeros(len(labels), bool)
     while work:
         members = work.pop()
