@@ -149,3 +149,35 @@ def test_resolution_invariants(dets: list, trks: list, th: float) -> None:
     assert not claimed[a.new_dets].any()  # nothing is born inside or around a track
     corrected = a.track_action == TrackAction.CORRECT
     assert (a.flags[corrected, a.track_det[corrected]] == Flag.OBJECT).all()
+
+
+@pytest.mark.parametrize("takes_own", [True, False])
+def test_a_track_inside_a_merged_blob_takes_its_cars_own_detection(takes_own: bool) -> None:
+    """Two cars inside one blob (carried over by the persistency rule from a frame where they
+    were merged), and car 0 also detected on its own, a little off its prediction (R_D 0.49:
+    Weak, centres 0.34 track sizes apart). With ``merge_takes_own`` track 0 takes it (Near) and
+    track 1 stays in the Merge; without, track 0 coasts and its car is a new candidate."""
+    trks = [(0, 0, 40, 20), (40, 10, 40, 20)]
+    dets_ = [(0, 0, 80, 30), (12, 6, 40, 20)]
+    a = run(dets_, trks, AssociationConfig(merge_takes_own=takes_own))
+    assert a.flags[:, 0].tolist() == [Flag.MERGE, Flag.MERGE]
+    if takes_own:
+        assert a.track_action.tolist() == [TrackAction.NEAR, TrackAction.MERGE] and a.track_det.tolist() == [1, 0]
+        assert a.new_dets.size == 0
+    else:
+        assert a.track_action.tolist() == [TrackAction.MERGE, TrackAction.MERGE] and a.new_dets.tolist() == [1]
+    # Its own fragment inside its box (R_D 0.9, R_T 0.63: a Split) is the track's best fragment,
+    # not suppressed as a part of a track that stays in the Merge.
+    b = run([(0, 0, 80, 30), (4, 2, 40, 14)], trks, AssociationConfig(merge_takes_own=takes_own))
+    assert b.flags[0, 1] == Flag.SPLIT
+    if takes_own:
+        assert b.track_action.tolist() == [TrackAction.SPLIT, TrackAction.MERGE] and b.track_det.tolist() == [1, 0]
+        assert b.det_status.tolist() == [DetStatus.SUPPRESSED, DetStatus.USED]
+    else:
+        assert b.track_action.tolist() == [TrackAction.MERGE, TrackAction.MERGE]
+        assert b.det_status.tolist() == [DetStatus.SUPPRESSED, DetStatus.SUPPRESSED]
+
+
+def test_two_cars_merged_with_nothing_of_their_own_both_stay_in_the_merge() -> None:
+    a = run([(0, 0, 80, 30), (300, 300, 20, 20)], [(0, 0, 40, 20), (40, 10, 40, 20)])
+    assert a.track_action.tolist() == [TrackAction.MERGE, TrackAction.MERGE] and a.new_dets.tolist() == [1]

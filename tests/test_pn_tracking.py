@@ -4,6 +4,8 @@ cars that cross keep theirs (paper §5, issue "P-N learning")."""
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 
 from sitl import scenarios
@@ -23,20 +25,46 @@ from tracking.tracker import published
 from tracking.types import Frame
 
 
-def _fly(sc: Scenario) -> tuple[np.ndarray, np.ndarray]:
-    """Published track rows and ground-truth rows (with visibility) of a whole clip."""
+def _fly_each(sc: Scenario, configs: tuple[PipelineConfig, ...]) -> tuple[list[np.ndarray], np.ndarray]:
+    """Published track rows of one pipeline per config on the same rendered frames, and the
+    ground-truth rows (with visibility), of a whole clip."""
     sim, tel = Simulator(sc), telemetry_at_frames(sc)
     r_bc = sc.flight.mount.r_body_from_cam()
-    pipe = Pipeline()
-    rows, gt = [], []
+    pipes = [Pipeline(c) for c in configs]
+    rows: list[list[list[float]]] = [[] for _ in configs]
+    gt = []
     for k in range(sc.n_frames):
         f = sim.render(k)
         prior = HomographyPrior(homography_prior(sim.k, r_bc, tel[k - 1], tel[k]), confident=True) if k else None
-        res = pipe.step(Frame(k, f.t_ns, f.image_bgr), prior)
-        rows += [[k, t.id, *t.xywh_px] for t in published(res.tracks)]
+        for pipe, out in zip(pipes, rows):
+            res = pipe.step(Frame(k, f.t_ns, f.image_bgr), prior)
+            out += [[k, t.id, *t.xywh_px] for t in published(res.tracks)]
         t = f.truth
         gt += [[k, v, *b, vis] for v, b, vis, iv in zip(t.ids, t.xywh_px, t.visibility, t.in_view) if iv and vis > 0]
-    return np.array(rows, float).reshape(-1, 6), np.array(gt, float).reshape(-1, 7)
+    return [np.array(r, float).reshape(-1, 6) for r in rows], np.array(gt, float).reshape(-1, 7)
+
+
+def _fly(sc: Scenario) -> tuple[np.ndarray, np.ndarray]:
+    """Published track rows and ground-truth rows (with visibility) of a whole clip."""
+    (rows,), gt = _fly_each(sc, (PipelineConfig(),))
+    return rows, gt
+
+
+def _ids_on(vid: int, rows: np.ndarray, gt: np.ndarray, frames: range | None = None) -> tuple[list[int], int]:
+    """The published ID covering vehicle ``vid`` (best IoU, >= 0.3) in each frame it is seen
+    (within ``frames``), and the number of frames it is in the ground truth there."""
+    ids, n_seen = [], 0
+    for k in np.unique(gt[gt[:, 1] == vid, 0]).astype(int):
+        if frames is not None and k not in frames:
+            continue
+        n_seen += 1
+        g = gt[(gt[:, 0] == k) & (gt[:, 1] == vid)][0]
+        r = rows[rows[:, 0] == k]
+        if len(r):
+            iou = iou_matrix(g[None, 2:6], r[:, 2:6])[0]
+            if iou.max() >= 0.3:
+                ids.append(int(r[int(np.argmax(iou)), 1]))
+    return ids, n_seen
 
 
 def test_a_target_that_leaves_the_view_is_recaptured_with_its_old_id() -> None:
@@ -68,17 +96,28 @@ def _crossing() -> Scenario:
 def test_two_look_alike_cars_crossing_keep_their_ids() -> None:
     rows, gt = _fly(_crossing())
     for vid in (1, 2):
-        ids = []
-        for k in np.unique(gt[gt[:, 1] == vid, 0]).astype(int):
-            g = gt[(gt[:, 0] == k) & (gt[:, 1] == vid)][0]
-            r = rows[rows[:, 0] == k]
-            if len(r):
-                iou = iou_matrix(g[None, 2:6], r[:, 2:6])[0]
-                if iou.max() >= 0.3:
-                    ids.append(int(r[int(np.argmax(iou)), 1]))
-        n_seen = int((gt[:, 1] == vid).sum())
+        ids, n_seen = _ids_on(vid, rows, gt)
         assert len(ids) >= 0.8 * n_seen, f"vehicle {vid} covered in only {len(ids)}/{n_seen} frames"
         assert len(set(ids)) == 1, f"vehicle {vid} changed ID while crossing: {sorted(set(ids))}"
+
+
+def test_three_look_alike_cars_in_a_queue_keep_their_ids_through_stale_merged_blobs() -> None:
+    """occlusion (seed 0), frames 60-148: three identical grey cars (vehicles 1, 2 and 4)
+    creep through a junction, 2 and 4 a car's length apart diagonally; now and then the
+    persistency rule carries over a blob that had merged 2 and 4 while each is also detected
+    on its own. With ``AssociationConfig.merge_takes_own`` each track takes its car's own
+    detection and every car keeps one ID; without it, car 4's own detection is born as a second
+    track beside its coasting one, which is dropped as the duplicate (an ID switch at frame 81)."""
+    own = PipelineConfig()
+    merge_first = replace(own, tracker=replace(own.tracker, association=replace(
+        own.tracker.association, merge_takes_own=False)))
+    (rows, rows_before), gt = _fly_each(scenarios.build("occlusion", seed=0, n_frames=149), (own, merge_first))
+    span = range(60, 149)
+    for vid in (1, 2, 4):
+        ids, n_seen = _ids_on(vid, rows, gt, span)
+        assert len(ids) >= 0.8 * n_seen, f"vehicle {vid} covered in only {len(ids)}/{n_seen} frames"
+        assert len(set(ids)) == 1, f"vehicle {vid} changed ID: {ids}"
+    assert len(set(_ids_on(4, rows_before, gt, span)[0])) > 1  # the premise: Merge first loses car 4's ID
 
 
 def test_track_then_learn_is_step_and_a_scan_recapture_shows_next_frame() -> None:

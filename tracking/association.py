@@ -18,16 +18,20 @@ detection, in this order (each step sees only what the earlier ones left free):
 3. Merge: a free track inside a detection does not correct from it (with several tracks inside
    one blob, its centroid belongs to none); it coasts and, later, the P-N cascade searches. A
    detection around any track is suppressed.
-4. Split: a free track keeps its best fragment, the one covering most of the track (largest
-   ``|D∩T| = R_D·|D|``, which also carries the most corners); a fragment serves one track,
-   largest intersection first. All other fragments are suppressed: no tracks are born inside a
-   track.
+4. Split: a free track (with ``merge_takes_own``, one left in a Merge too) keeps its best
+   fragment, the one covering most of the track (largest ``|D∩T| = R_D·|D|``, which also
+   carries the most corners); a fragment serves one track, largest intersection first. All
+   other fragments are suppressed: no tracks are born inside a track.
 5. Near (``near_gate`` > 0; not in the paper): a track still free takes the closest detection
    still new whose centre lies within ``near_gate`` track sizes of its prediction. Small boxes
    fall below TH overlap after a few pixels of prediction error; without this step the drifted
    track coasts while the same car is born again beside it, which is what ruins the MTD
    baseline's identities. It counts as a hit for confirmation, but it is not an Object: the
-   P-expert does not learn from it. ``near_gate = 0`` is Algorithm 1.
+   P-expert does not learn from it. ``near_gate = 0`` is Algorithm 1. With ``merge_takes_own``
+   a track left in a Merge competes here too: its car was also detected on its own beside the
+   blob it lies in, and that detection is its (the blob is another car's, or a merged blob
+   the persistency rule carried over from an earlier frame); left new, it would be born again
+   beside its own track, or claimed by a lost look-alike.
 6. Weak: NA for the track; for the detection, NA too unless ``weak_blocks_birth``.
 7. What is left is NA: a new candidate.
 """
@@ -144,14 +148,15 @@ def associate(det_xywh_px: np.ndarray, trk_xywh_px: np.ndarray, config: Associat
     for i in np.flatnonzero(merge.any(axis=1)):
         action[i], track_det[i] = TrackAction.MERGE, int(np.argmax(np.where(merge[i], r_t[i], -1.0)))
     status[(flags == Flag.MERGE).any(axis=0) & (status == DetStatus.NEW)] = DetStatus.SUPPRESSED
-    free_t = action == TrackAction.COAST
+    in_merge = action == TrackAction.MERGE if config.merge_takes_own else np.zeros(len(t), bool)
+    free_t = (action == TrackAction.COAST) | in_merge
 
     split = flags == Flag.SPLIT
     inter = r_d * (d[:, 2] * d[:, 3])[None, :]
     assign(_greedy(inter, split & free_t[:, None] & (status == DetStatus.NEW)[None, :]), TrackAction.SPLIT)
     status[split.any(axis=0) & (status == DetStatus.NEW)] = DetStatus.SUPPRESSED
 
-    free_t = action == TrackAction.COAST
+    free_t = (action == TrackAction.COAST) | (in_merge & (action == TrackAction.MERGE))
     new_d = status == DetStatus.NEW
     if config.near_gate > 0 and free_t.any() and new_d.any():
         ct = t[:, :2] + t[:, 2:] / 2

@@ -41,6 +41,12 @@ class AssociationConfig:
     # new detection (0 = Algorithm 1): higher keeps IDs through prediction drift, but risks
     # handing a track to a neighbouring car.
     near_gate: float = 2.0
+    # A track inside a blob it has no right to (Merge) may still take a fragment of its own
+    # (step 4) or a near new detection (step 5) instead of coasting. False: Merge goes first,
+    # and the car's own detection beside a stale merged blob is born as a second track (or
+    # claimed by a lost look-alike). True over 20 simulated runs (bench.pntrack's 5 scenarios x
+    # seeds 0-3, full system): MOTA sum 8.92 -> 8.97, IDF1 11.64 -> 11.82.
+    merge_takes_own: bool = True
 
     def __post_init__(self) -> None:
         _require(self, "overlap_th", _finite(self.overlap_th) and 0 < self.overlap_th < 1, "in (0, 1)")
