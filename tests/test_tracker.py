@@ -352,3 +352,26 @@ def test_moves_against_judges_only_known_motions_with_a_direction() -> None:
     assert not moves_against(east, -east, 180.0, 1.0)
     for unknown in (None, np.array([np.nan, np.nan]), np.array([-0.5, 0.0])):
         assert not moves_against(east, unknown, 90.0, 1.0) and not moves_against(unknown, east, 90.0, 1.0)
+
+
+@pytest.mark.parametrize("merged, in_merge_lost", [(True, True), (False, True), (True, False)])
+def test_a_car_the_share_rule_ends_inside_a_merged_blob_is_lost_not_dropped(merged: bool, in_merge_lost: bool) -> None:
+    """Two cars, detected apart for three frames, then one blob (or nothing) while the cascade
+    keeps finding each where predicted: after the share window the share rule ends both. In
+    the blob they are cars the detector merged, lost (their models kept for a claim); found
+    by searches alone they may be phantoms on static texture, dropped."""
+    trk = Tracker(TrackerConfig(share_lost_in_merge=in_merge_lost))
+    a_box, b_box = (100, 100, 20, 20), (122, 100, 20, 20)
+    for _ in range(3):
+        trk.update(dets(a_box, b_box), None, DT, SIZE)
+    blob = dets((100, 100, 42, 20)) if merged else dets()
+    for k in range(100):
+        out = trk.update(blob, None, DT, SIZE, search=lambda t: t.xywh_px)
+        if trk.removed or trk.dropped:
+            break
+        assert [(t.action, t.searched) for t in out] == [(TrackAction.MERGE if merged else TrackAction.COAST, True)] * 2
+    # Ended as its detection history filled the share window (two detected frames after birth,
+    # then none), not by a timeout.
+    assert k + 3 == TrackerConfig().share_window_frames
+    ended = sorted(t.id for t in (trk.removed if merged and in_merge_lost else trk.dropped))
+    assert ended == [1, 2] and (trk.dropped if merged and in_merge_lost else trk.removed) == ()

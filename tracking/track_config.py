@@ -124,6 +124,13 @@ class TrackerConfig:
     # first (out-of-view, 20 frames without this exemption: IDF1 0.79 -> 0.49). None: the
     # whole window, for every track.
     share_min_frames: int | None = None
+    # A track the share rule removes while it lies inside a blob shared with another car
+    # (Merge) is lost, its model kept for a claim, rather than dropped: two cars moving
+    # together with touching boxes are one blob for seconds (occlusion's queue at the
+    # junction) while the cascade follows each. 20 simulated runs (5 scenarios x seeds 0-3,
+    # full system): occlusion's look-alike ID switches 50 -> 40, MOTA sum 8.970 -> 8.961,
+    # IDF1 11.820 -> 11.822. False: dropped like a phantom.
+    share_lost_in_merge: bool = True
     # A lost target the full-frame scan restored is on probation until a motion detection
     # measures it: if none does within this time, the restoration was a chance match and the
     # track is removed back to the lost targets (where it had been, model kept), not dropped.

@@ -291,8 +291,11 @@ class Tracker:
                 e.state = TrackState.REMOVED
             if e.state is TrackState.REMOVED:
                 # Rarely detected: most likely never a vehicle (parallax), so not worth re-capturing;
-                # but a restoration no detection confirmed goes back among the lost.
-                (dropped if share < cfg.min_detected_share and not e.probation else removed).append(e)
+                # but a restoration no detection confirmed goes back among the lost, and so does
+                # a car the detector merged with a neighbour (its track lies inside their blob).
+                rare = share < cfg.min_detected_share and not e.probation and not (
+                    cfg.share_lost_in_merge and e.action is TrackAction.MERGE)
+                (dropped if rare else removed).append(e)
             else:
                 live.append(e)
         live, dup = _drop_duplicates(live, cfg.duplicate_containment)
