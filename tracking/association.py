@@ -148,15 +148,15 @@ def associate(det_xywh_px: np.ndarray, trk_xywh_px: np.ndarray, config: Associat
     for i in np.flatnonzero(merge.any(axis=1)):
         action[i], track_det[i] = TrackAction.MERGE, int(np.argmax(np.where(merge[i], r_t[i], -1.0)))
     status[(flags == Flag.MERGE).any(axis=0) & (status == DetStatus.NEW)] = DetStatus.SUPPRESSED
-    in_merge = action == TrackAction.MERGE if config.merge_takes_own else np.zeros(len(t), bool)
-    free_t = (action == TrackAction.COAST) | in_merge
+    takers = [TrackAction.COAST, TrackAction.MERGE] if config.merge_takes_own else [TrackAction.COAST]
+    free_t = np.isin(action, takers)
 
     split = flags == Flag.SPLIT
     inter = r_d * (d[:, 2] * d[:, 3])[None, :]
     assign(_greedy(inter, split & free_t[:, None] & (status == DetStatus.NEW)[None, :]), TrackAction.SPLIT)
     status[split.any(axis=0) & (status == DetStatus.NEW)] = DetStatus.SUPPRESSED
 
-    free_t = (action == TrackAction.COAST) | (in_merge & (action == TrackAction.MERGE))
+    free_t = np.isin(action, takers)
     new_d = status == DetStatus.NEW
     if config.near_gate > 0 and free_t.any() and new_d.any():
         ct = t[:, :2] + t[:, 2:] / 2
