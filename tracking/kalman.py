@@ -82,13 +82,27 @@ def measurement_noise(config: KalmanConfig) -> np.ndarray:
     return config.measurement_var_px2 * np.eye(2)
 
 
-def homography_jacobian(h: np.ndarray, p_xy: np.ndarray) -> np.ndarray:
-    """2x2 derivative of ``p -> H(p)`` at ``p``: ``(A - H(p) gᵀ) / w`` with ``H = [[A, t], [gᵀ, 1]]``."""
+def _map_and_jacobian(h: np.ndarray, p_xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``H(p)`` and the 2x2 derivative of ``p -> H(p)`` at ``p``, from one mapping of ``p``."""
     h = np.asarray(h, float)
     p = np.asarray(p_xy, float).reshape(2)
     w = h[2, :2] @ p + h[2, 2]
     q = apply_homography(h, p[None])[0]
-    return (h[:2, :2] - np.outer(q, h[2, :2])) / w
+    return q, (h[:2, :2] - np.outer(q, h[2, :2])) / w
+
+
+def homography_jacobian(h: np.ndarray, p_xy: np.ndarray) -> np.ndarray:
+    """2x2 derivative of ``p -> H(p)`` at ``p``: ``(A - H(p) gᵀ) / w`` with ``H = [[A, t], [gᵀ, 1]]``."""
+    return _map_and_jacobian(h, p_xy)[1]
+
+
+def _carry(x: np.ndarray, p: np.ndarray, h: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`carry_state` plus the derivative it used (a track's box size and other
+    velocities are carried with the same one: mapping the centroid once serves them all)."""
+    q, j = _map_and_jacobian(h, x[:2])
+    t = np.zeros((4, 4))
+    t[:2, :2] = t[2:, 2:] = j
+    return np.concatenate([q, j @ x[2:]]), t @ p @ t.T, j
 
 
 def carry_state(x: np.ndarray, p: np.ndarray, h: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
@@ -97,11 +111,8 @@ def carry_state(x: np.ndarray, p: np.ndarray, h: np.ndarray | None) -> tuple[np.
     p = np.asarray(p, float)
     if h is None:
         return x.copy(), p.copy()
-    j = homography_jacobian(h, x[:2])
-    t = np.zeros((4, 4))
-    t[:2, :2] = t[2:, 2:] = j
-    x_new = np.concatenate([apply_homography(h, x[None, :2])[0], j @ x[2:]])
-    return x_new, t @ p @ t.T
+    x_new, p_new, _ = _carry(x, p, h)
+    return x_new, p_new
 
 
 def carry_size(wh_px: np.ndarray, h: np.ndarray | None, p_xy: np.ndarray) -> np.ndarray:
@@ -154,9 +165,8 @@ class BoxFilter:
         image velocity of this target the same way."""
         if h is None:
             return None
-        j = homography_jacobian(h, self.kf.x[:2])
+        self.kf.x, self.kf.P, j = _carry(np.asarray(self.kf.x, float).reshape(4), np.asarray(self.kf.P, float), h)
         self.wh_px = self.wh_px * np.linalg.norm(j, axis=0)  # carry_size, with this derivative
-        self.kf.x, self.kf.P = carry_state(self.kf.x, self.kf.P, h)
         return j
 
     def predict(self, dt_s: float) -> None:

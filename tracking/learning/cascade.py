@@ -341,7 +341,8 @@ class TargetModel:
         pf = self._prepared(frame, np.concatenate([wb, pos[None, :], ob]))
         var_ok = np.flatnonzero(window_variance(pf, wb) >= self.min_var) if len(wb) else np.zeros(0, np.intp)
         w = wb[var_ok]
-        proba = self.ferns.proba_windows(pf, w)
+        w_codes = self.ferns.codes_windows(pf, w)  # once: the lessons below reuse them
+        proba = self.ferns.proba_codes(w_codes)
         thr, margin = cfg.ferns.threshold, cfg.ferns.update_margin
         iou = iou_with(w, pos)
         p_labelled = p_from_iou(iou, ec.p_iou, ec.max_positives)
@@ -355,7 +356,7 @@ class TargetModel:
         o_patches = [self._patches(pf, ob), self._patches(pf, w[near_nn])]
         oc = self.ferns.codes_windows(pf, ob)
         oc = oc[self.ferns.proba_codes(oc) > thr - margin]
-        codes = [self.ferns.codes_windows(pf, w[p_idx]), self.ferns.codes_windows(pf, w[n_idx]), oc]
+        codes = [w_codes[p_idx], w_codes[n_idx], oc]
         labels = [np.ones(len(p_idx), int), np.zeros(len(n_idx), int), np.zeros(len(oc), int)]
         self.ferns.partial_fit_codes(np.concatenate(codes), np.concatenate(labels))
 

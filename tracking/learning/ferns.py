@@ -10,7 +10,7 @@ The same estimator reads two kinds of input:
 * ``fit``/``partial_fit``/``predict_proba`` take ``X`` = (n, h, w) stacks of blurred patches
   (the scikit-learn face; a point (u, v) in [0, 1)^2 reads ``X[:, floor(v*h), floor(u*w)]``);
 * ``*_windows`` methods read windows of a :class:`PreparedFrame` directly: every comparison of
-  every window is one fancy-indexing gather, no Python loop per window. A window's exact crop
+  the windows of one size is one gather, no Python loop per window. A window's exact crop
   given as a patch yields the same codes (``codes_windows_reference`` is the plain version).
 
 The comparison layout is drawn from ``random_state`` at the first (partial) fit and kept by
@@ -118,10 +118,10 @@ class FernEnsemble:
         return self._pack(vals.reshape(n, self.n_ferns, self.depth, 2))
 
     def codes_windows(self, pf: PreparedFrame, windows_xywh_px: np.ndarray) -> np.ndarray:
-        """Leaf codes (n, n_ferns) of windows of ``pf``, in one gather over all windows.
+        """Leaf codes (n, n_ferns) of windows of ``pf``, one gather per distinct window size.
 
-        Point offsets depend only on the window size, so they are computed once per distinct
-        size (a grid restricted to a region has a handful) and added to each window's base.
+        Point offsets depend only on the window size, so they are computed once per size (a
+        grid restricted to a region has a handful) and broadcast over that size's windows.
         """
         self._check_fitted()
         b = np.asarray(windows_xywh_px).reshape(-1, 4).astype(np.intp)
@@ -137,17 +137,23 @@ class FernEnsemble:
         pu, pv = self.points_[..., 0].reshape(-1), self.points_[..., 1].reshape(-1)
         offs = (np.floor(pv[None, :] * hs[:, None]).astype(np.intp) * stride
                 + np.floor(pu[None, :] * ws[:, None]).astype(np.intp))
-        idx = base[:, None] + offs[inv.reshape(-1)]
-        vals = pf.blurred.reshape(-1)[idx]
-        return self._pack(vals.reshape(n, self.n_ferns, self.depth, 2))
+        flat = pf.blurred.reshape(-1)
+        m = self.n_ferns * self.depth
+        bits = np.empty((n, m), bool)
+        groups = [slice(None)] if len(sizes) == 1 else [np.flatnonzero(inv.reshape(-1) == k) for k in range(len(sizes))]
+        for k, sel in enumerate(groups):
+            vals = np.take(flat, base[sel, None] + offs[k]).reshape(-1, m, 2)
+            bits[sel] = vals[..., 0] > vals[..., 1]
+        return self._pack_bits(bits.reshape(n, self.n_ferns, self.depth))
 
     def _pack(self, vals: np.ndarray) -> np.ndarray:
         """(n, F, D, 2) point values -> (n, F) codes; bit d is comparison d."""
-        bits = vals[..., 0] > vals[..., 1]
-        codes = np.zeros(bits.shape[:2], np.intp)
-        for d in range(self.depth):  # a loop over bits, not windows
-            codes |= bits[:, :, d].astype(np.intp) << d
-        return codes
+        return self._pack_bits(vals[..., 0] > vals[..., 1])
+
+    def _pack_bits(self, bits: np.ndarray) -> np.ndarray:
+        """(n, F, D) comparison outcomes -> (n, F) codes; bit d is comparison d (a dot with the
+        powers of two: one pass instead of one per bit)."""
+        return bits.astype(np.intp) @ (np.intp(1) << np.arange(self.depth, dtype=np.intp))
 
     # ------------------------------------------------------------------ prediction
 
