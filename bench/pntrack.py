@@ -190,16 +190,27 @@ def over_seeds(entries: dict[int, dict]) -> dict:
     return out
 
 
-def speed_row(clip: SimClip, label: str = "bench.pntrack speed") -> dict:
+def speed_row(clip: SimClip, label: str = "bench.pntrack speed", repeats: int = 3) -> dict:
     """Per-stage CPU ms (median, p95) and fps of the full pipeline on one clip (frame 0, which
-    has nothing to compare with, excluded), with the mean number of published tracks."""
-    out = run_clip(clip, CONFIGS["full"], label=label)
-    row: dict = {"frames": out.n_frames, "mean_live_tracks": float(out.live_tracks[1:].mean())}
-    for key, v in out.timings_ms.items():
-        row[f"{key}_ms"] = float(np.median(v[1:]))
-        row[f"{key}_ms_p95"] = float(np.percentile(v[1:], 95))
+    has nothing to compare with, excluded), with the mean number of published tracks.
+
+    The clip runs ``repeats`` times and each figure is the median over the runs of its per-run
+    value: a shared machine slows whole runs, not single frames. ``total_ms_runs`` keeps each
+    run's median total, to show the spread; the runs must publish the same tracks."""
+    if repeats < 1:
+        raise ValueError(f"speed_row: repeats must be >= 1, got {repeats}")
+    runs = [run_clip(clip, CONFIGS["full"], label=f"{label} (run {k + 1} of {repeats})") for k in range(repeats)]
+    if any(not np.array_equal(r.rows, runs[0].rows) for r in runs[1:]):
+        raise RuntimeError(f"{label}: repeated runs of one clip published different tracks (not deterministic)")
+    out = runs[0]
+    row: dict = {"frames": out.n_frames, "mean_live_tracks": float(out.live_tracks[1:].mean()), "runs": repeats}
+    for key in out.timings_ms:
+        per_run = [np.asarray(r.timings_ms[key][1:]) for r in runs]
+        row[f"{key}_ms"] = float(np.median([np.median(v) for v in per_run]))
+        row[f"{key}_ms_p95"] = float(np.median([np.percentile(v, 95) for v in per_run]))
+    row["total_ms_runs"] = [float(np.median(r.timings_ms["total"][1:])) for r in runs]
     row["fps"] = 1e3 / row["total_ms"]
-    row["fps_mean"] = 1e3 / float(np.mean(out.timings_ms["total"][1:]))
+    row["fps_mean"] = float(np.median([1e3 / np.mean(r.timings_ms["total"][1:]) for r in runs]))
     return row
 
 
@@ -279,13 +290,14 @@ def tables(result: dict) -> dict[str, list[str]]:
         out["over_seeds"] = lines
     speed = result.get("speed", {})
     if speed:
-        lines = ["| clip | frames | mean live tracks | motion ms | detect ms | track ms | learn ms | total ms (median / p95) | fps (median / mean frame) |",
-                 "|---|---|---|---|---|---|---|---|---|"]
+        lines = ["| clip | frames | mean live tracks | motion ms | detect ms | track ms | learn ms | total ms (median / p95) | "
+                 "fps (median / mean frame) | total ms of each run |", "|---|---|---|---|---|---|---|---|---|---|"]
         for label, r in speed.items():
             if label == "peers_fps":
                 continue
             lines.append(f"| {label} | {r['frames']} | {r['mean_live_tracks']:.1f} | {r['motion_ms']:.1f} | {r['detect_ms']:.1f} | {r['track_ms']:.1f} | "
-                         f"{r['learn_ms']:.1f} | {r['total_ms']:.1f} / {r['total_ms_p95']:.1f} | {r['fps']:.0f} / {r['fps_mean']:.0f} |")
+                         f"{r['learn_ms']:.1f} | {r['total_ms']:.1f} / {r['total_ms_p95']:.1f} | {r['fps']:.0f} / {r['fps_mean']:.0f} | "
+                         f"{', '.join(f'{v:.1f}' for v in r.get('total_ms_runs', ()))} |")
         out["speed"] = lines
         pf = speed.get("peers_fps", {})
         if pf:
@@ -339,11 +351,15 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m bench.pntrack", description=__doc__.splitlines()[0])
     sequence_arguments(p, peers=True)
     p.add_argument("--no-speed", action="store_true", help="skip the speed clips")
+    p.add_argument("--speed-runs", type=int, default=3, help="runs of each speed clip; figures are the median over runs")
     p.add_argument("--seeds", type=parse_seeds, default=None,
                    help="comma-separated scenario seeds (overrides --seed): the first gives every table, all of them "
                         "(ours only) one more table over the seeds")
     args = p.parse_args(argv)
     seeds = args.seeds or (args.seed,)
+    if args.speed_runs < 1:
+        print("bench.pntrack: --speed-runs must be >= 1", file=sys.stderr)
+        return 2
     if args.frames is not None and args.frames < 2:
         print("bench.pntrack: --frames must be >= 2", file=sys.stderr)
         return 2
@@ -381,7 +397,7 @@ def main(argv: list[str] | None = None) -> int:
                 sc = build(name, seed=seeds[0], n_frames=min(n_frames, args.frames or n_frames))
                 sc = dataclasses.replace(sc, vehicles=sc.vehicles[:n_vehicles])
                 clip = render_scenario(sc, Path(tmp), "bench.pntrack render")
-                speed[f"{label} ({name}, {n_vehicles} vehicle{'s' if n_vehicles > 1 else ''})"] = speed_row(clip)
+                speed[f"{label} ({name}, {n_vehicles} vehicle{'s' if n_vehicles > 1 else ''})"] = speed_row(clip, repeats=args.speed_runs)
             fps = {}
             for pname in _PEER_COLS:
                 vals = [e["single"][pname]["fps"] for n, e in result.items() if n != "truck4" and pname in e.get("single", {})
@@ -456,10 +472,11 @@ def _write_docs(result: dict, t: dict[str, list[str]], argv: list[str] | None) -
         md += [
             "**Speed** of the full pipeline at 640x480, one thread (`cv2.setNumThreads(1)`), per-stage CPU time of the "
             "pipeline thread (`StepResult.timings_ms` with `time.thread_time` as the pipeline clock; rendering excluded), "
-            "median over the clip's frames after the first. The busy grid shows about three spurious tracks besides its "
+            "median over the clip's frames after the first, then the median over the clip's runs (each clip runs "
+            f"{max(r.get('runs', 1) for k, r in result['speed'].items() if k != 'peers_fps')} times in a row; the last column shows each run's median). The busy grid shows about three spurious tracks besides its "
             "vehicles, so the clips keep fewer vehicles than the tracks they give; *mean live tracks* is what was measured. "
-            "The CPU was shared with other work during the run: thread CPU time keeps most of that out, cache and "
-            "frequency effects remain.", "", *t["speed"], "",
+            "The speed clips run last, after the peers; other work on the machine at the same time slows them: thread "
+            "CPU time keeps the waiting out, not cache and frequency effects.", "", *t["speed"], "",
         ]
         if "peers_fps" in t:
             md += ["OpenCV peers' speed in the same run (their own calls only; one tracker instance per target, "

@@ -123,3 +123,22 @@ def test_cli_seeds_add_a_table_over_the_seeds(capsys) -> None:
     assert full["mota"] == pytest.approx((full["per_seed"]["0"]["mota"] + full["per_seed"]["1"]["mota"]) / 2)
     t = tables(out)
     assert [line.split("|")[1].strip() for line in t["over_seeds"][2:]] == ["occlusion", "occlusion"]
+
+
+def test_speed_rows_are_medians_over_repeated_runs(capsys) -> None:
+    """Each speed clip runs --speed-runs times; a row's total is the median of its runs' medians
+    and the table shows every run's figure (the spread a shared machine adds)."""
+    args = ["--frames", "8", "--scenarios", "", "--no-real", "--no-peers", "--json"]
+    assert main([*args, "--speed-runs", "0"]) == 2
+    capsys.readouterr()
+    assert main([*args, "--speed-runs", "3"]) == 0
+    speed = json.loads(capsys.readouterr().out)["speed"]
+    assert len(speed) == 3
+    for row in speed.values():
+        assert row["runs"] == 3 and len(row["total_ms_runs"]) == 3 and row["frames"] == 8
+        assert row["total_ms"] == pytest.approx(float(np.median(row["total_ms_runs"])))
+        assert row["fps"] == pytest.approx(1e3 / row["total_ms"])
+    lines = tables({"speed": speed})["speed"]
+    assert len(lines) == 2 + 3
+    runs = next(iter(speed.values()))["total_ms_runs"]
+    assert lines[2].split("|")[-2].strip() == ", ".join(f"{v:.1f}" for v in runs)
