@@ -1,4 +1,4 @@
-"""Real-time latency benchmark: ``python -m bench.latency [--scenarios busy pan-convoy] [--frames N] [--no-write]``.
+"""Real-time latency benchmark: ``python -m bench.latency [--scenarios busy pan-convoy] [--frames N] [--runs 3] [--no-write]``.
 
 For each scenario, over real MAVLink on 127.0.0.1: the built-in simulated ArduPilot and a
 pymavlink ground station run in a child process (so their Python threads do not share our
@@ -19,7 +19,10 @@ Measured:
 * **GEO error**: each GEO_STATUS received, matched to its frame, against the true position of
   the simulated vehicle under the tracked box at that frame.
 
-Tables go to docs/benchmarks.md (section ``bench.latency``) unless ``--frames`` or ``--no-write``.
+Each scenario and camera flies ``--runs`` times (3) and the tables show the flight with the
+median p99 latency, beside every flight's p99 and drops: a real-time tail on a shared machine
+moves by half between identical flights. Tables go to docs/benchmarks.md (section
+``bench.latency``) unless ``--frames`` or ``--no-write``.
 """
 
 from __future__ import annotations
@@ -37,7 +40,7 @@ import numpy as np
 
 from bench.report import BENCHMARKS_MD, provenance, write_section
 
-__all__ = ["run_scenario", "main"]
+__all__ = ["run_scenario", "median_flight", "spread_table", "main"]
 
 IMAGE_HZ, GEO_HZ = 50.0, 10.0
 STAGES = ("motion", "detect", "track", "learn")  # StepResult.timings_ms keys (learn: P-N learning and re-capture)
@@ -372,6 +375,31 @@ def verdict(results: list[Result]) -> str:
     return "\n".join(f"- {line}" for line in out) + "\n"
 
 
+def _p99(r: Result) -> float:
+    return float(np.percentile(r.latency_ms, 99)) if len(r.latency_ms) else math.inf
+
+
+def median_flight(flights: list[Result]) -> Result:
+    """The flight with the median p99 latency (the lower middle for an even count; a flight
+    with no matched status counts as the slowest): one real-time flight's tail is mostly
+    what else the machine did meanwhile, so a single flight can neither pass nor fail it."""
+    if not flights:
+        raise ValueError("median_flight: no flights")
+    return sorted(flights, key=_p99)[(len(flights) - 1) // 2]
+
+
+def spread_table(flights: list[list[Result]], shown: list[Result]) -> str:
+    """Each flight's p99 latency and drops, per scenario and camera; * marks the one shown."""
+    head = ("| scenario | camera | p99 ms of each flight | dropped % of each flight |\n|---|---|---|---|\n")
+    lines = []
+    for fl, pick in zip(flights, shown):
+        cam = "25 fps replay" if pick.mode == "replay" else "rendered from telemetry"
+        mark = lambda r, text: f"**{text}**" if r is pick else text  # noqa: E731
+        lines.append(f"| `sim:{pick.scenario}` | {cam} | " + ", ".join(mark(r, f"{_p99(r):.1f}") for r in fl) + " | "
+                     + ", ".join(mark(r, f"{r.drop_pct:.1f}") for r in fl) + " |")
+    return head + "\n".join(lines) + "\n"
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m bench.latency", description=__doc__.split("\n\n")[0])
     p.add_argument("--scenarios", nargs="+", default=["busy", "pan-convoy"])
@@ -380,20 +408,34 @@ def main(argv: list[str] | None = None) -> int:
                    help="replay: pre-rendered frames at 25 fps; render: rendered live from telemetry (render-limited)")
     p.add_argument("--frames", type=int, default=None, help="shorten each flight (then docs/benchmarks.md is not written)")
     p.add_argument("--no-write", action="store_true", help="print only")
+    p.add_argument("--runs", type=int, default=3,
+                   help="flights per scenario and camera; the tables show the flight with the median p99 latency")
     args = p.parse_args(argv)
-    results = []
+    if args.runs < 1:
+        print("bench.latency: --runs must be >= 1", file=sys.stderr)
+        return 2
+    results, flights = [], []
     load0 = os.getloadavg()[0]
     for mode in args.modes:
         for name in args.scenarios:
-            print(f"bench.latency: flying sim:{name} in real time ({mode}) ...", file=sys.stderr, flush=True)
-            results.append(run_scenario(name, args.seed, args.frames, mode))
-            print(table(results[-1:]), file=sys.stderr, flush=True)
+            fl = []
+            for k in range(args.runs):
+                print(f"bench.latency: flying sim:{name} in real time ({mode}), flight {k + 1} of {args.runs} ...",
+                      file=sys.stderr, flush=True)
+                fl.append(run_scenario(name, args.seed, args.frames, mode))
+                print(table(fl[-1:]), file=sys.stderr, flush=True)
+            flights.append(fl)
+            results.append(median_flight(fl))
     load = (f"Load average (1 min) of the machine: {load0:.1f} at the start, {os.getloadavg()[0]:.1f} at the end "
             f"({os.cpu_count()} CPUs); other work on the machine inflates the tails.\n\n")
-    text = load + table(results) + "\n" + verdict(results) + "\nWhere the pipeline's time goes (all processed frames):\n\n" + stage_table(results)
+    runs = (f"Each scenario and camera flew {args.runs} times, one after another; the tables show the flight with the "
+            f"median p99 latency (in bold below).\n\n" + spread_table(flights, results) + "\n") if args.runs > 1 else ""
+    text = (load + runs + table(results) + "\n" + verdict(results) + "\nWhere the pipeline's time goes (all processed frames "
+            "of the flights shown):\n\n" + stage_table(results))
     print(text)
     if args.frames is None and not args.no_write:
-        cmd = "python -m bench.latency" + (f" --scenarios {' '.join(args.scenarios)}" if args.scenarios != ["busy", "pan-convoy"] else "")
+        cmd = ("python -m bench.latency" + (f" --scenarios {' '.join(args.scenarios)}" if args.scenarios != ["busy", "pan-convoy"] else "")
+               + (f" --runs {args.runs}" if args.runs != 3 else ""))
         section = ("## Real-time latency over MAVLink (`python -m bench.latency`)\n\n"
                    "Built-in simulated ArduPilot and a pymavlink ground station (in a child process) on 127.0.0.1, the companion "
                    "in real time at 640x480, 25 fps, the camera rendered from the vehicle's telemetry. The ground station selects a "
