@@ -1080,15 +1080,26 @@ def run_builtin_demo(scenario: str = "pan-convoy", *, seed: int = 0, n_frames: i
                     sim_loop=False, link=link or CameraLinkConfig())
     errors_m: list[float] = []
     target_frames = 0
+    # What the camera saw and what vision made of it: a flight that ends with no tracks says
+    # whether the vehicles were out of view, the homography failed, or nothing was detected.
+    in_view: list[int] = []
+    blobs = detections = 0
+    motion: Counter[str] = Counter()
     stop = stop_event if stop_event is not None else threading.Event()
     app_box: list[App] = []
 
     def observe(r: FrameReport) -> None:
-        nonlocal target_frames
+        nonlocal target_frames, blobs, detections
         app = app_box[0]
         if r.selection.track is not None:
             target_frames += 1
+        motion[r.result.motion.status.value if r.result.motion is not None else "first_frame"] += 1
+        blobs += len(r.result.blobs)
+        detections += len(r.result.detections)
         sim = app.sim_camera
+        seen = sim.truth(r.frame.index) if sim is not None else None
+        if seen is not None:
+            in_view.append(int(np.count_nonzero(seen[1].in_view & (seen[1].visibility > 0))))  # type: ignore[attr-defined]
         if sim is None or not r.status.has_geo or r.selection.track is None:
             return
         got = sim.truth(r.frame.index)
@@ -1133,6 +1144,10 @@ def run_builtin_demo(scenario: str = "pan-convoy", *, seed: int = 0, n_frames: i
     print(f"  MAVLink: camera received {s.messages_in} and sent {s.messages_out} messages; vehicle received "
           f"{sum(v.messages_in for v in vstats)} and sent {sum(v.messages_out for v in vstats)}; telemetry rejected: {rejected}; "
           f"prior: {', '.join(f'{k} {v}' for k, v in sorted(s.prior.items())) or 'none'}", file=out)
+    n_seen = max(sum(motion.values()), 1)  # frames observed
+    print(f"  vision: vehicles in view {np.mean(in_view) if in_view else 0:.1f} per frame (max {max(in_view, default=0)}); "
+          f"blobs {blobs / n_seen:.1f}, detections {detections / n_seen:.1f} per frame; motion: "
+          + (", ".join(f"{k} {v}" for k, v in sorted(motion.items())) or "none"), file=out)
     if errors_m:
         e = np.array(errors_m)
         print(f"  GEO status vs the true vehicle position: median {np.median(e):.2f} m, 95% {np.percentile(e, 95):.2f} m, "

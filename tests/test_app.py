@@ -389,6 +389,13 @@ def test_builtin_demo_flies_to_the_end_and_reports_geo_error() -> None:
     assert "demo sim:out-of-view" in text and "GEO status vs the true vehicle position: median" in text, text
     median_m = float(text.split("median ")[1].split(" m")[0])
     assert median_m < 3.0, text
+    # The vision line says what the camera saw (out-of-view: its vehicles leave and come back)
+    # and how motion went, so a flight with no tracks can be told apart from one with no cars.
+    vision = next(line for line in text.splitlines() if line.strip().startswith("vision:"))
+    in_view = float(vision.split("vehicles in view ")[1].split(" ")[0])
+    ok = int(vision.split("motion: ")[1].split("ok ")[1].split(",")[0])
+    processed = int(text.split("companion: ")[1].split(" frames processed")[0])
+    assert 0.5 <= in_view <= 3 and ok >= 0.9 * (processed - 1), vision
 
 
 def test_a_frames_status_goes_out_before_learning_from_it() -> None:
