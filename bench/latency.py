@@ -389,7 +389,7 @@ def median_flight(flights: list[Result]) -> Result:
 
 
 def spread_table(flights: list[list[Result]], shown: list[Result]) -> str:
-    """Each flight's p99 latency and drops, per scenario and camera; * marks the one shown."""
+    """Each flight's p99 latency and drops, per scenario and camera; the one shown in bold."""
     head = ("| scenario | camera | p99 ms of each flight | dropped % of each flight |\n|---|---|---|---|\n")
     lines = []
     for fl, pick in zip(flights, shown):
