@@ -47,6 +47,7 @@ __all__ = [
     "measurement_noise",
     "homography_jacobian",
     "carry_state",
+    "carry_with_jacobian",
     "carry_size",
     "smooth_size",
     "predict",
@@ -96,7 +97,7 @@ def homography_jacobian(h: np.ndarray, p_xy: np.ndarray) -> np.ndarray:
     return _map_and_jacobian(h, p_xy)[1]
 
 
-def _carry(x: np.ndarray, p: np.ndarray, h: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def carry_with_jacobian(x: np.ndarray, p: np.ndarray, h: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """:func:`carry_state` plus the derivative it used (a track's box size and other
     velocities are carried with the same one: mapping the centroid once serves them all)."""
     q, j = _map_and_jacobian(h, x[:2])
@@ -111,7 +112,7 @@ def carry_state(x: np.ndarray, p: np.ndarray, h: np.ndarray | None) -> tuple[np.
     p = np.asarray(p, float)
     if h is None:
         return x.copy(), p.copy()
-    x_new, p_new, _ = _carry(x, p, h)
+    x_new, p_new, _ = carry_with_jacobian(x, p, h)
     return x_new, p_new
 
 
@@ -165,7 +166,7 @@ class BoxFilter:
         image velocity of this target the same way."""
         if h is None:
             return None
-        self.kf.x, self.kf.P, j = _carry(np.asarray(self.kf.x, float).reshape(4), np.asarray(self.kf.P, float), h)
+        self.kf.x, self.kf.P, j = carry_with_jacobian(np.asarray(self.kf.x, float).reshape(4), np.asarray(self.kf.P, float), h)
         self.wh_px = self.wh_px * np.linalg.norm(j, axis=0)  # carry_size, with this derivative
         return j
 

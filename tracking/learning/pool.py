@@ -41,7 +41,7 @@ import numpy as np
 
 from tracking.learning.cascade import LearnReport, TargetModel
 from tracking.geometry import apply_homography, moves_against
-from tracking.kalman import carry_size, carry_state, homography_jacobian
+from tracking.kalman import carry_with_jacobian
 from tracking.learning.config import LearningConfig, ReacquireConfig
 from tracking.learning.experts import iou_with, should_learn
 from tracking.learning.patches import PreparedFrame, prepare
@@ -69,10 +69,10 @@ class LostTarget:
         self.unseen_s += dt_s
         if h is not None:
             c = self.xywh_px[:2] + self.xywh_px[2:] / 2
-            wh = carry_size(self.xywh_px[2:], h, c)
-            x, _ = carry_state(np.r_[c, self.velocity_px_s], np.zeros((4, 4)), h)
+            x, _, j = carry_with_jacobian(np.r_[c, self.velocity_px_s], np.zeros((4, 4)), h)  # one mapping of c
+            wh = self.xywh_px[2:] * np.linalg.norm(j, axis=0)
             self.xywh_px, self.velocity_px_s = np.concatenate([x[:2] - wh / 2, wh]), x[2:]
-            self.moved_px = homography_jacobian(h, c) @ self.moved_px
+            self.moved_px = j @ self.moved_px
         self.moved_px = self.moved_px + self.velocity_px_s * dt_s
 
     def distance_boxes(self, box_xywh_px: np.ndarray) -> float:
