@@ -1144,9 +1144,9 @@ def run_builtin_demo(scenario: str = "pan-convoy", *, seed: int = 0, n_frames: i
     print(f"  MAVLink: camera received {s.messages_in} and sent {s.messages_out} messages; vehicle received "
           f"{sum(v.messages_in for v in vstats)} and sent {sum(v.messages_out for v in vstats)}; telemetry rejected: {rejected}; "
           f"prior: {', '.join(f'{k} {v}' for k, v in sorted(s.prior.items())) or 'none'}", file=out)
-    n_seen = max(sum(motion.values()), 1)  # frames observed
+    n_obs = max(sum(motion.values()), 1)  # frames observed
     print(f"  vision: vehicles in view {np.mean(in_view) if in_view else 0:.1f} per frame (max {max(in_view, default=0)}); "
-          f"blobs {blobs / n_seen:.1f}, detections {detections / n_seen:.1f} per frame; motion: "
+          f"blobs {blobs / n_obs:.1f}, detections {detections / n_obs:.1f} per frame; motion: "
           + (", ".join(f"{k} {v}" for k, v in sorted(motion.items())) or "none"), file=out)
     if errors_m:
         e = np.array(errors_m)
