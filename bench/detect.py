@@ -15,6 +15,9 @@ companion runs it). Scored, with the definitions written into the report:
   the fastest-pan pairs (:data:`FAST_PAN_SHARE` of pairs with the largest true image motion);
   a pair without an estimate counts as the identity (what the pipeline then assumes) and the
   failure rate is reported beside it;
+* **where recall and precision are lost**: each miss and false positive by the first cause
+  that holds (:func:`error_causes`, :data:`MISS_CAUSES`, :data:`FP_CAUSES`), found by going
+  back down the detection chain: confirmed boxes, raw blobs, outlier corners, tracked corners;
 * **lower frame rates**: the same clip at 1/s of its frame rate (every s-th frame, s in
   :data:`FRAME_STEPS`, through fresh pipelines: pans s times as fast per pair), scored on its
   fastest-pan pairs: where LK's own reach ends and the prior's seed is what converges;
@@ -73,6 +76,9 @@ __all__ = [
     "MatchCounts",
     "eligible_mask",
     "match_frame",
+    "MISS_CAUSES",
+    "FP_CAUSES",
+    "error_causes",
     "homography_error_px",
     "fast_pan_mask",
     "target_coverage",
@@ -159,6 +165,25 @@ def match_frame(
     Eligible vehicles are matched first so that a detection straddling a demanded and an
     excused vehicle serves the demanded one.
     """
+    m = _match(det_xywh_px, gt_xywh_px, eligible, iou_threshold)
+    rest = ~m.det_matched
+    return MatchCounts(int(m.det_matched.sum()), int(np.count_nonzero(rest & ~m.excused)),
+                       int(np.count_nonzero(m.eligible & ~m.gt_matched)), int(np.count_nonzero(rest & m.excused)))
+
+
+@dataclass(frozen=True, slots=True)
+class _Matching:
+    """:func:`match_frame`'s pairing: which detections and vehicles it matched, and which
+    left-over detections are excused (IoU >= the threshold with a vehicle not demanded)."""
+
+    iou: np.ndarray  # (detections, vehicles)
+    eligible: np.ndarray
+    det_matched: np.ndarray
+    gt_matched: np.ndarray
+    excused: np.ndarray
+
+
+def _match(det_xywh_px: np.ndarray, gt_xywh_px: np.ndarray, eligible: np.ndarray, iou_threshold: float) -> _Matching:
     det = np.asarray(det_xywh_px, float).reshape(-1, 4)
     gt = np.asarray(gt_xywh_px, float).reshape(-1, 4)
     elig = np.asarray(eligible, bool).reshape(-1)
@@ -168,22 +193,122 @@ def match_frame(
         raise ValueError(f"iou_threshold: expected a value in (0, 1], got {iou_threshold!r}")
     iou = iou_matrix(det, gt) if len(det) and len(gt) else np.zeros((len(det), len(gt)))
     e_idx = np.flatnonzero(elig)
-    matched = np.zeros(len(det), bool)
-    tp = 0
+    det_matched, gt_matched = np.zeros(len(det), bool), np.zeros(len(gt), bool)
     if len(det) and len(e_idx):
         sub = np.where(iou[:, e_idx] >= iou_threshold, iou[:, e_idx], 0.0)  # weak pairs must not steer it
         rows, cols = linear_sum_assignment(sub, maximize=True)
         ok = sub[rows, cols] >= iou_threshold
-        matched[rows[ok]] = True
-        tp = int(ok.sum())
-    fn = len(e_idx) - tp
-    rest = ~matched
+        det_matched[rows[ok]] = True
+        gt_matched[e_idx[cols[ok]]] = True
     excused = np.zeros(len(det), bool)
     if len(det) and (~elig).any():
         excused = (iou[:, ~elig] >= iou_threshold).any(axis=1)
-    ignored = int(np.count_nonzero(rest & excused))
-    fp = int(np.count_nonzero(rest & ~excused))
-    return MatchCounts(tp, fp, fn, ignored)
+    return _Matching(iou, elig, det_matched, gt_matched, excused)
+
+
+MISS_CAUSES = ("taken", "unconfirmed", "merged", "fragment", "misfit", "unclustered", "few_outliers", "inliers_only",
+               "no_corners", "no_estimate")
+"""Why a demanded vehicle was missed, in the order :func:`error_causes` tests them (first that holds):
+
+* ``taken``: a confirmed detection has IoU >= the threshold with it, but was matched to another vehicle;
+* ``unconfirmed``: a raw blob (this frame's cluster) has, and persistency has not confirmed it yet;
+* ``merged``: a blob covers half of it and half of another vehicle in view (one box on two);
+* ``fragment``: a blob lies at least half on it, too small for the threshold (a part of it);
+* ``misfit``: a blob overlaps it otherwise (a box shifted or spread onto the ground);
+* ``unclustered``: no blob overlaps it, though at least DBSCAN's min points outlier corners lie on it
+  (left as noise, or their cluster was filtered: border, size);
+* ``few_outliers``: fewer outlier corners than that lie on it (but some);
+* ``inliers_only``: corners were tracked on it, none an outlier: its motion was not told from the ground's;
+* ``no_corners``: no corner was tracked on it (too bland or small for FAST and the bucketing);
+* ``no_estimate``: the frame has no motion estimate (the first frame, or motion compensation failed).
+"""
+
+FP_CAUSES = ("duplicate", "merged", "part", "misfit", "background")
+"""Why a detection was a false positive (first that holds): ``duplicate``, IoU >= the threshold with a
+demanded vehicle that another detection matched (a second box on it); ``merged``, it covers half of
+two or more vehicles in view; ``part``, at least half of it lies on one vehicle; ``misfit``, it overlaps
+a vehicle otherwise; ``background``, it overlaps none (parallax, a shadow, noise)."""
+
+
+def _coverage(a_xywh: np.ndarray, b_xywh: np.ndarray) -> np.ndarray:
+    """(len(a), len(b)) intersection areas divided by b's areas: how much of each b each a covers."""
+    a = np.asarray(a_xywh, float).reshape(-1, 1, 4)
+    b = np.asarray(b_xywh, float).reshape(1, -1, 4)
+    iw = np.minimum(a[..., 0] + a[..., 2], b[..., 0] + b[..., 2]) - np.maximum(a[..., 0], b[..., 0])
+    ih = np.minimum(a[..., 1] + a[..., 3], b[..., 1] + b[..., 3]) - np.maximum(a[..., 1], b[..., 1])
+    inter = np.maximum(iw, 0.0) * np.maximum(ih, 0.0)
+    area = b[..., 2] * b[..., 3]
+    return np.divide(inter, area, out=np.zeros_like(inter), where=area > 0)
+
+
+def error_causes(
+    det_xywh_px: np.ndarray,
+    blob_xywh_px: np.ndarray,
+    corners_px: np.ndarray | None,
+    outlier_mask: np.ndarray | None,
+    gt_xywh_px: np.ndarray,
+    in_view: np.ndarray,
+    eligible: np.ndarray,
+    min_points: int,
+    iou_threshold: float = MATCH_IOU,
+) -> tuple[dict[str, int], dict[str, int]]:
+    """One frame's misses by :data:`MISS_CAUSES` and false positives by :data:`FP_CAUSES`.
+
+    Scores the same pairing as :func:`match_frame` (so the counts add up to its ``fn`` and
+    ``fp``), then asks of each miss how far down the detection chain it got: the tracked
+    corners (``corners_px``, None without a motion estimate) and which of them were
+    outliers, the raw ``blob_xywh_px`` and the confirmed ``det_xywh_px``.
+    """
+    m = _match(det_xywh_px, gt_xywh_px, eligible, iou_threshold)
+    gt = np.asarray(gt_xywh_px, float).reshape(-1, 4)
+    view = np.asarray(in_view, bool).reshape(-1)
+    blobs = np.asarray(blob_xywh_px, float).reshape(-1, 4)
+    miss = dict.fromkeys(MISS_CAUSES, 0)
+    fp = dict.fromkeys(FP_CAUSES, 0)
+    blob_iou = iou_matrix(blobs, gt) if len(blobs) and len(gt) else np.zeros((len(blobs), len(gt)))
+    blob_cov = _coverage(blobs, gt)  # share of each vehicle each blob covers
+    on_vehicle = _coverage(gt, blobs).T  # share of each blob on each vehicle
+    covers = blob_cov[:, view] >= 0.5
+    blob_merged = covers.sum(axis=1) >= 2
+    if corners_px is not None:
+        pts = np.asarray(corners_px, float).reshape(-1, 2)
+        out = np.asarray(outlier_mask, bool).reshape(-1)
+    for v in np.flatnonzero(m.eligible & ~m.gt_matched):
+        if (m.iou[:, v] >= iou_threshold).any():
+            cause = "taken"
+        elif (blob_iou[:, v] >= iou_threshold).any():
+            cause = "unconfirmed"
+        elif (blob_merged & (blob_cov[:, v] >= 0.5)).any():
+            cause = "merged"
+        elif (on_vehicle[:, v] >= 0.5).any():
+            cause = "fragment"
+        elif (blob_cov[:, v] > 0).any():
+            cause = "misfit"
+        elif corners_px is None:
+            cause = "no_estimate"
+        else:
+            x, y, w, h = gt[v]
+            inside = (pts[:, 0] >= x) & (pts[:, 0] <= x + w) & (pts[:, 1] >= y) & (pts[:, 1] <= y + h)
+            n_out = int(np.count_nonzero(inside & out))
+            cause = ("unclustered" if n_out >= min_points else "few_outliers" if n_out else
+                     "inliers_only" if inside.any() else "no_corners")
+        miss[cause] += 1
+    det_cov = _coverage(det_xywh_px, gt)
+    det_on = _coverage(gt, det_xywh_px).T
+    taken = m.eligible & m.gt_matched
+    for d in np.flatnonzero(~m.det_matched & ~m.excused):
+        if (m.iou[d, taken] >= iou_threshold).any():
+            cause = "duplicate"
+        elif np.count_nonzero(det_cov[d, view] >= 0.5) >= 2:
+            cause = "merged"
+        elif (det_on[d] >= 0.5).any():
+            cause = "part"
+        elif (det_cov[d] > 0).any():
+            cause = "misfit"
+        else:
+            cause = "background"
+        fp[cause] += 1
+    return miss, fp
 
 
 def homography_error_px(
@@ -304,6 +429,8 @@ class SimResult:
     h_fail_rate_prior: float
     timing: _Timing
     steps: tuple[LowerRateResult, ...] = ()
+    miss_causes: dict[str, int] = field(default_factory=dict)  # vision only, by MISS_CAUSES
+    fp_causes: dict[str, int] = field(default_factory=dict)  # vision only, by FP_CAUSES
 
     def as_dict(self) -> dict[str, float | int | str | None]:
         d: dict[str, float | int | str | None] = {
@@ -330,6 +457,8 @@ class SimResult:
         }
         d = {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in d.items()}
         d["frame_steps"] = {str(r.step): r.as_dict() for r in self.steps}
+        d["miss_causes"] = dict(self.miss_causes)
+        d["fp_causes"] = dict(self.fp_causes)
         return d
 
 
@@ -418,6 +547,8 @@ def run_scenario(name: str, seed: int = 0, max_frames: int | None = None, progre
     counts, counts_prior = MatchCounts(), MatchCounts()
     pairs = _PairScores()
     timings: list[dict[str, float]] = []
+    miss_causes, fp_causes = dict.fromkeys(MISS_CAUSES, 0), dict.fromkeys(FP_CAUSES, 0)
+    min_points = plain.config.detect.min_points
     images: list[np.ndarray] = []  # grey (what the pipeline uses), for the lower-frame-rate runs
     t_ns: list[int] = []
     tick = progress(f"bench.detect: {name}", sc.n_frames)
@@ -431,6 +562,13 @@ def run_scenario(name: str, seed: int = 0, max_frames: int | None = None, progre
         t = f.truth
         elig = eligible_mask(t.xywh_px, t.in_view, t.moving, t.visibility)
         counts = counts + match_frame(a.detections.xywh_px, t.xywh_px, elig)
+        seen = a.motion is not None and a.motion.H is not None
+        miss, fp = error_causes(a.detections.xywh_px, a.blobs.xywh_px, a.motion.points_cur_px if seen else None,
+                                a.motion.outlier_mask if seen else None, t.xywh_px, t.in_view, elig, min_points)
+        for cause, n in miss.items():
+            miss_causes[cause] += n
+        for cause, n in fp.items():
+            fp_causes[cause] += n
         counts_prior = counts_prior + match_frame(b.detections.xywh_px, t.xywh_px, elig)
         if k:
             pairs.add(a, b, sim.true_frame_homography(k - 1, k), size)
@@ -441,7 +579,7 @@ def run_scenario(name: str, seed: int = 0, max_frames: int | None = None, progre
     return SimResult(
         name, sc.n_frames, counts, counts_prior, pairs.mean("err"), pairs.mean("err_prior"),
         pairs.mean("err", fast), pairs.mean("err_prior", fast), pairs.mean("motion", fast), pairs.mean("fail"),
-        pairs.mean("fail_prior"), _Timing.of(timings), steps,
+        pairs.mean("fail_prior"), _Timing.of(timings), steps, miss_causes, fp_causes,
     )
 
 
@@ -595,6 +733,56 @@ def _targets(sims: Sequence[SimResult], reals: Sequence[RealResult]) -> list[str
     return lines
 
 
+_MISS_HEADS = {
+    "taken": "box matched to another", "unconfirmed": "blob not yet confirmed", "merged": "merged with another",
+    "fragment": "fragment", "misfit": "misfit box", "unclustered": "outliers not clustered",
+    "few_outliers": "< min points outliers", "inliers_only": "inliers only", "no_corners": "no corners",
+    "no_estimate": "no estimate",
+}
+_FP_HEADS = {"duplicate": "second box", "merged": "on two vehicles", "part": "part of one",
+             "misfit": "misfit", "background": "background"}
+
+
+def _cause_tables(sims: Sequence[SimResult]) -> list[str]:
+    """Where recall and precision are lost (vision only): the misses and false positives of
+    the table above by cause, as shares of the demanded vehicle-frames and of the detections."""
+    out = [
+        "**Where recall is lost** (vision only): each miss above by the first cause that holds, going",
+        "back down the detection chain (`bench.detect.MISS_CAUSES`): a confirmed box with IoU >= 0.3",
+        "matched to another vehicle; a raw blob with IoU >= 0.3 not yet confirmed by persistency; a",
+        "blob covering half of it and half of another vehicle (merged); a blob lying half on it, too",
+        "small (fragment); a blob overlapping it otherwise (misfit); no blob though DBSCAN's min points",
+        "outlier corners lie on it; fewer outlier corners than that; tracked corners on it, none an",
+        "outlier (its motion not told from the ground's); no tracked corner on it; no motion estimate",
+        "(the first frame). Shares of the demanded vehicle-frames (recall = 1 - their sum).",
+        "",
+        "| scenario | demanded | " + " | ".join(_MISS_HEADS[c] for c in MISS_CAUSES) + " |",
+        "|---|---|" + "---|" * len(MISS_CAUSES),
+    ]
+    for r in sims:
+        demanded = r.counts.tp + r.counts.fn
+        out.append(f"| {r.name} | {demanded} | "
+                   + " | ".join(_pct(r.miss_causes.get(c, 0) / demanded if demanded else float("nan"))
+                                for c in MISS_CAUSES) + " |")
+    out += [
+        "",
+        "**Where precision is lost** (vision only): each false positive by the first that holds",
+        "(`bench.detect.FP_CAUSES`): IoU >= 0.3 with a vehicle another detection matched (a second",
+        "box); covering half of two or more vehicles; lying half on one vehicle (a part, or a box",
+        "too small for it); overlapping a vehicle otherwise; overlapping none. Shares of the",
+        "detections scored (true and false positives; precision = 1 - their sum).",
+        "",
+        "| scenario | detections | " + " | ".join(_FP_HEADS[c] for c in FP_CAUSES) + " |",
+        "|---|---|" + "---|" * len(FP_CAUSES),
+    ]
+    for r in sims:
+        scored = r.counts.tp + r.counts.fp
+        out.append(f"| {r.name} | {scored} | "
+                   + " | ".join(_pct(r.fp_causes.get(c, 0) / scored if scored else float("nan")) for c in FP_CAUSES)
+                   + " |")
+    return out + [""]
+
+
 def render_markdown(sims: Sequence[SimResult], reals: Sequence[RealResult], skipped: Sequence[str], command: str) -> str:
     """The ``bench.detect`` section of docs/benchmarks.md."""
     out = [
@@ -645,6 +833,8 @@ def render_markdown(sims: Sequence[SimResult], reals: Sequence[RealResult], skip
         out.append("")
         counts = ", ".join(f"{r.name} {r.counts.tp}/{r.counts.fp}/{r.counts.fn}/{r.counts.ignored}" for r in sims)
         out += [f"True positives / false positives / misses / ignored (vision only): {counts}.", ""]
+        if any(r.miss_causes for r in sims):
+            out += _cause_tables(sims)
         if any(r.steps for r in sims):
             m = MotionConfig()
             out += [

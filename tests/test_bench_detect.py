@@ -12,8 +12,11 @@ import numpy as np
 import pytest
 
 from bench.detect import (
+    FP_CAUSES,
+    MISS_CAUSES,
     MatchCounts,
     eligible_mask,
+    error_causes,
     fast_pan_mask,
     homography_error_px,
     match_frame,
@@ -56,6 +59,52 @@ def test_match_threshold_is_inclusive_and_demanded_vehicles_go_first() -> None:
     assert empty == MatchCounts() and np.isnan(empty.precision) and np.isnan(empty.recall)
     with pytest.raises(ValueError, match="eligible"):
         match_frame(straddle, gt, [True])
+
+
+def _cause_frame() -> dict:
+    """One frame with a vehicle missed for each cause, and a false positive for each."""
+    row = lambda x, y=0.0, w=20.0: (x, y, w, 10.0)  # noqa: E731
+    gt = [row(0), row(100), row(104), row(200), row(300), row(322), row(400), row(500), row(600), row(700),
+          row(800), row(900),  # demanded: 0 found, the rest missed (below)
+          row(0, 100), row(22, 100), row(100, 100), row(200, 100)]  # not demanded
+    eligible = [True] * 12 + [False] * 4
+    det = [row(0), row(102),  # on 0; one box on 100 and 104 (IoU 2/3 with each): one is taken
+           row(1),  # a second box on 0
+           (-5.0, 95.0, 52.0, 20.0),  # on two vehicles, IoU 0.19 with each
+           row(100, 100, 5.0),  # a part of one, IoU 0.25
+           row(212, 100),  # overlapping one by 0.4 of its box, IoU 0.25
+           row(500, 300)]  # on nothing
+    blobs = [row(200),  # 200: a blob with IoU 1, not confirmed
+             (295.0, -5.0, 52.0, 20.0),  # 300 and 322 in one blob, IoU 0.19 with each
+             row(400, 0, 5.0),  # a fragment of 400, IoU 0.25
+             row(512)]  # misfit on 500: IoU 0.25, 0.4 of it on the vehicle
+    corners = [(605, 2), (610, 5), (615, 8),  # 3 outliers on 600: enough for DBSCAN, no blob
+               (705, 5), (710, 5),  # 1 outlier and 1 inlier on 700
+               (805, 5), (810, 5)]  # inliers only on 800; nothing on 900
+    outlier = [True, True, True, True, False, False, False]
+    return dict(det_xywh_px=np.array(det), blob_xywh_px=np.array(blobs), corners_px=np.array(corners, float),
+                outlier_mask=np.array(outlier), gt_xywh_px=np.array(gt), in_view=np.ones(len(gt), bool),
+                eligible=np.array(eligible), min_points=3)
+
+
+def test_error_causes_name_each_miss_and_false_positive() -> None:
+    f = _cause_frame()
+    miss, fp = error_causes(**f)
+    assert list(miss) == list(MISS_CAUSES) and list(fp) == list(FP_CAUSES)
+    assert miss == dict(taken=1, unconfirmed=1, merged=2, fragment=1, misfit=1, unclustered=1, few_outliers=1,
+                        inliers_only=1, no_corners=1, no_estimate=0)
+    assert fp == dict(duplicate=1, merged=1, part=1, misfit=1, background=1)
+    # They split match_frame's misses and false positives exactly.
+    m = match_frame(f["det_xywh_px"], f["gt_xywh_px"], f["eligible"])
+    assert (sum(miss.values()), sum(fp.values())) == (m.fn, m.fp) == (10, 5)
+    # Without a motion estimate the vehicles no blob touches have no corners to judge.
+    miss, _ = error_causes(**{**f, "corners_px": None, "outlier_mask": None})
+    assert miss["no_estimate"] == 4 and miss["unclustered"] == miss["few_outliers"] == miss["no_corners"] == 0
+    # A blob on two vehicles that are not both in view is not a merge: a misfit.
+    gone = np.ones(16, bool)
+    gone[5] = False
+    miss, _ = error_causes(**{**f, "in_view": gone, "eligible": f["eligible"] & gone})
+    assert miss["merged"] == 0 and miss["misfit"] == 2
 
 
 def test_counts_add_up_over_frames() -> None:
@@ -119,6 +168,8 @@ def test_cli_json_on_a_short_run() -> None:
     for v in steps.values():
         assert 0 <= v["h_err_fast_px"] < 1.0 and 0 <= v["h_err_fast_prior_px"] < 1.0  # slow here: both converge
     assert 0 < r["ms_motion"] <= r["ms_per_frame"] < 200
+    assert set(r["miss_causes"]) == set(MISS_CAUSES) and sum(r["miss_causes"].values()) == r["fn"]
+    assert set(r["fp_causes"]) == set(FP_CAUSES) and sum(r["fp_causes"].values()) == r["fp"]
 
 
 def test_cli_refuses_unknown_scenarios() -> None:
