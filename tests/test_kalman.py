@@ -10,8 +10,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from tracking.geometry import apply_homography
-from tracking.kalman import (BoxFilter, carry_size, carry_state, correct, homography_jacobian, initial_covariance,
-                             predict, process_noise, smooth_size, transition)
+from tracking.kalman import (BoxFilter, carry_size, carry_state, correct, flow_noise, homography_jacobian,
+                             initial_covariance, predict, process_noise, smooth_size, transition)
 from tracking.track_config import KalmanConfig
 
 UNIT = KalmanConfig(process_var=0.5, measurement_var_px2=0.5, initial_var=1.0, noise_period_s=1.0)
@@ -34,6 +34,57 @@ def test_predict_and_correct_by_hand() -> None:
     np.testing.assert_allclose(p[np.ix_([0, 2], [0, 2])], [[8 / 19, 15 / 76], [15 / 76, 153 / 152]])
 
 
+def test_correct_with_a_measured_velocity_by_hand() -> None:
+    cfg = KalmanConfig(process_var=0.5, measurement_var_px2=0.5, initial_var=1.0, noise_period_s=1.0, flow_var=0.25)
+    x = np.array([10.0, 20.0, 2.0, -1.0])
+    p = np.diag([2.0, 2.0, 1.0, 1.0])
+    x1, p1 = correct(x, p, np.array([11.0, 20.0]), cfg, z_v_px_s=np.array([3.0, -1.0]))
+    # P is diagonal and so are R and H: each component is a scalar update,
+    # gain P / (P + R): position 2 / 2.5 = 0.8, velocity 1 / 1.25 = 0.8.
+    np.testing.assert_allclose(x1, [10.8, 20.0, 2.8, -1.0])
+    np.testing.assert_allclose(np.diag(p1), [0.4, 0.4, 0.2, 0.2])
+    # Without it only the centroid is measured: the velocity is unchanged (no cross terms in P).
+    x2, _ = correct(x, p, np.array([11.0, 20.0]), cfg)
+    np.testing.assert_allclose(x2, [10.8, 20.0, 2.0, -1.0])
+    # flow_var is per noise period, like the other variances: (px/frame)^2 -> (px/s)^2.
+    np.testing.assert_allclose(flow_noise(KalmanConfig(flow_var=0.25, noise_period_s=0.1)), 25.0 * np.eye(2))
+    with pytest.raises(ValueError, match="flow_var"):
+        flow_noise(KalmanConfig(flow_var=None))
+
+
+def _enter_occluder(flow_var: float | None) -> tuple[float, float]:
+    """A car 40 px long at 3 px/frame drives under an occluder: its blob is the visible rear,
+    whose centroid moves at half the car's speed while the front disappears, and its corners'
+    flow says 3 px/frame throughout. Returns the velocity learnt (px/frame) as the car vanishes,
+    and how far ahead of the car's centre the filter's prediction is 10 frames later (px)."""
+    dt, speed = 1.0 / 30.0, 3.0
+    f = BoxFilter(np.array([0.0, 90.0, 40.0, 20.0]), KalmanConfig(flow_var=flow_var))
+    rear = 0.0
+    for k in range(1, 40):
+        rear += speed
+        front = min(rear + 40.0, 100.0)  # the occluder starts at x = 100
+        f.predict(dt)
+        f.correct(np.array([rear, 90.0, front - rear, 20.0]), update_size=False,
+                  velocity_px_s=np.array([speed / dt, 0.0]))
+        if front - rear < 10.0:
+            break
+    v = f.kf.x[2] * dt
+    for _ in range(10):
+        rear += speed
+        f.predict(dt)
+    return v, f.kf.x[0] - (rear + 20.0)
+
+
+def test_measured_flow_keeps_the_velocity_of_a_car_entering_an_occluder() -> None:
+    v_flow, ahead_flow = _enter_occluder(0.25)
+    v_centroid, ahead_centroid = _enter_occluder(None)
+    assert v_flow == pytest.approx(3.0, rel=0.1)
+    assert v_centroid < 2.0  # the centroid alone learns the shrinking blob's speed
+    # Predicted where the car is going: behind its centre by the blob's offset (half the hidden
+    # part), not 30 px behind as well.
+    assert abs(ahead_flow) < 20.0 < abs(ahead_centroid)
+
+
 def test_box_filter_agrees_with_the_pure_functions() -> None:
     cfg, h = KalmanConfig(initial_var=2.0), np.array([[1.01, 0.02, 3.0], [-0.01, 0.99, -2.0], [1e-5, 2e-5, 1.0]])
     f = BoxFilter(np.array([90.0, 40.0, 20.0, 10.0]), cfg)
@@ -44,10 +95,12 @@ def test_box_filter_agrees_with_the_pure_functions() -> None:
         f.predict(dt)
         x, p = predict(x, p, dt, cfg)
         z = np.array([100.0 + 5 * k, 44.0 - k])
-        f.correct(np.concatenate([z - 5, [10.0, 10.0]]))
-        x, p = correct(x, p, z, cfg)
+        v = None if k % 2 else np.array([150.0, -30.0])  # a blob's flow on every other frame
+        f.correct(np.concatenate([z - 5, [10.0, 10.0]]), velocity_px_s=v)
+        x, p = correct(x, p, z, cfg, z_v_px_s=v)
         np.testing.assert_allclose(f.kf.x, x, atol=1e-9)
         np.testing.assert_allclose(f.kf.P, p, atol=1e-9)
+    assert abs(x[2]) > 1.0  # the measured velocities did move it
 
 
 def test_two_half_steps_equal_one_step() -> None:
@@ -141,6 +194,7 @@ def test_p0_finding() -> None:
 @pytest.mark.parametrize("field, value, allowed", [
     ("process_var", 0.0, "> 0"), ("measurement_var_px2", float("nan"), "> 0"),
     ("initial_var", -1.0, ">= 0"), ("noise_period_s", 0, "> 0"), ("size_alpha", 1.5, "(0, 1]"),
+    ("flow_var", 0.0, "> 0"), ("flow_var", float("inf"), "> 0"),
 ])
 def test_config_errors_name_the_field(field: str, value: float, allowed: str) -> None:
     with pytest.raises(ValueError, match=rf"KalmanConfig\.{field} must be .*{re.escape(allowed)}.*got"):

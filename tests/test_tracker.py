@@ -136,6 +136,35 @@ def test_a_detection_driving_the_other_way_does_not_measure_the_track() -> None:
     assert drive((-3.0, 0.0), TrackerConfig(max_heading_deg=180.0)).measured_xywh_px is not None
 
 
+@pytest.mark.parametrize("flow_var", [0.25, None])
+def test_a_blobs_flow_measures_the_velocity_and_a_search_does_not(flow_var: float | None) -> None:
+    """A car at 2 px/frame whose blob is its rear, the front under an occluder: the blob's
+    centroid stands still, its corners' flow says 2 px/frame."""
+    from tracking.track_config import KalmanConfig
+    trk = Tracker(TrackerConfig(kalman=KalmanConfig(flow_var=flow_var)))
+
+    def blob(x: float, w: float) -> Detections:
+        return Detections(np.array([[x, 100.0, w, 20.0]]), np.ones(1), np.full(1, 5), np.array([[2.0, 0.0]]))
+    for k in range(6):  # driving in the open
+        (a,) = trk.update(blob(100.0 + 2 * k, 40.0), shift(0, 0), DT, SIZE)
+    for k in range(6, 14):  # the front hides: the visible rear's box keeps its centre
+        (a,) = trk.update(blob(100.0 + 2 * k, 40.0 - 4 * (k - 5)), shift(0, 0), DT, SIZE)
+    v = a.velocity_px_s[0] * DT
+    if flow_var is None:
+        assert v < 1.0  # the centroid alone: the standing blob
+    else:
+        assert v > 1.5  # nearer the car's 2 px/frame than the blob's 0 (the centroid still pulls)
+    # A search's box has no flow: it measures the position only.
+    trk = Tracker(TrackerConfig(kalman=KalmanConfig(flow_var=flow_var)))
+    found = iter([(100.0 + 2 * k, 100.0, 40.0, 20.0) for k in range(2, 12)])
+    for k in range(2):
+        trk.update(blob(100.0 + 2 * k, 40.0), shift(0, 0), DT, SIZE)
+    for _ in range(10):
+        (a,) = trk.update(Detections(np.zeros((0, 4)), np.zeros(0), np.zeros(0, int), np.zeros((0, 2))), shift(0, 0),
+                          DT, SIZE, search=lambda t: next(found))
+    assert a.velocity_px_s[0] * DT == pytest.approx(2.0, rel=0.2)  # learnt from the positions alone
+
+
 def test_ids_are_never_reused_and_come_from_the_injected_counter() -> None:
     trk = Tracker(TrackerConfig(), ids=itertools.count(100))
     box = (300, 300, 20, 20)

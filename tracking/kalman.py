@@ -1,8 +1,12 @@
 """Constant-velocity Kalman filter on a target's centroid, built from the real dt (paper §4.2).
 
 State ``x = (x, y, vx, vy)`` in px and px/s of the current image; measurement: a detection's
-centroid. The filtering itself is filterpy's (``predict``/``update``, ``KalmanFilter``); this
-module only builds the model and moves states between images.
+centroid, and (``KalmanConfig.flow_var``) its corners' mean residual flow over the frame
+interval as the velocity: how the vehicle moves against the ground, which its blob's centroid
+shows only while the same part of it is seen (not as it enters an occluder, splits into
+fragments or merges with a neighbour). The filtering itself is filterpy's
+(``predict``/``update``, ``KalmanFilter``); this module only builds the model and moves states
+between images.
 
 Process noise. The paper adds variance 0.5 per frame to every state component. To make that
 independent of the frame rate, position and velocity each get continuous white noise whose
@@ -45,6 +49,7 @@ __all__ = [
     "process_noise",
     "initial_covariance",
     "measurement_noise",
+    "flow_noise",
     "homography_jacobian",
     "carry_state",
     "carry_with_jacobian",
@@ -132,10 +137,24 @@ def predict(x: np.ndarray, p: np.ndarray, dt_s: float, config: KalmanConfig) -> 
     return kf_predict(np.asarray(x, float), np.asarray(p, float), transition(dt_s), process_noise(dt_s, config))
 
 
-def correct(x: np.ndarray, p: np.ndarray, z_xy: np.ndarray, config: KalmanConfig) -> tuple[np.ndarray, np.ndarray]:
-    """Pure correction with a measured centroid (filterpy's Joseph-form update)."""
-    return kf_update(np.asarray(x, float), np.asarray(p, float), np.asarray(z_xy, float).reshape(2),
-                     measurement_noise(config), MEASUREMENT)
+def flow_noise(config: KalmanConfig) -> np.ndarray:
+    """R of a velocity measured by residual flow, in (px/s)^2 (``flow_var`` is per period)."""
+    if config.flow_var is None:
+        raise ValueError("KalmanConfig.flow_var is None: velocity is not measured")
+    return config.flow_var / config.noise_period_s**2 * np.eye(2)
+
+
+def correct(x: np.ndarray, p: np.ndarray, z_xy: np.ndarray, config: KalmanConfig,
+            z_v_px_s: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Pure correction with a measured centroid, and the velocity too when ``z_v_px_s`` is
+    given (filterpy's Joseph-form update)."""
+    x, p = np.asarray(x, float), np.asarray(p, float)
+    if z_v_px_s is None:
+        return kf_update(x, p, np.asarray(z_xy, float).reshape(2), measurement_noise(config), MEASUREMENT)
+    r = np.zeros((4, 4))
+    r[:2, :2], r[2:, 2:] = measurement_noise(config), flow_noise(config)
+    z = np.concatenate([np.asarray(z_xy, float).reshape(2), np.asarray(z_v_px_s, float).reshape(2)])
+    return kf_update(x, p, z, r, np.eye(4))
 
 
 class BoxFilter:
@@ -173,9 +192,17 @@ class BoxFilter:
     def predict(self, dt_s: float) -> None:
         self.kf.predict(F=transition(dt_s), Q=process_noise(dt_s, self.config))
 
-    def correct(self, xywh_px: np.ndarray, update_size: bool = True) -> None:
-        """Correct the centroid from a box; its size too unless it is only a fragment."""
+    def correct(self, xywh_px: np.ndarray, update_size: bool = True, velocity_px_s: np.ndarray | None = None) -> None:
+        """Correct the centroid from a box; its size too unless it is only a fragment; and the
+        velocity from a measured one (a blob's residual flow) when given, finite and
+        ``flow_var`` is set."""
         b = np.asarray(xywh_px, float).reshape(4)
-        self.kf.update(b[:2] + b[2:] / 2)
+        c = b[:2] + b[2:] / 2
+        if velocity_px_s is not None and self.config.flow_var is not None and np.isfinite(velocity_px_s).all():
+            r = np.zeros((4, 4))
+            r[:2, :2], r[2:, 2:] = self.kf.R, flow_noise(self.config)
+            self.kf.update(np.concatenate([c, np.asarray(velocity_px_s, float).reshape(2)]), R=r, H=np.eye(4))
+        else:
+            self.kf.update(c)
         if update_size:
             self.wh_px = smooth_size(self.wh_px, b[2:], self.config.size_alpha)

@@ -83,10 +83,22 @@ class KalmanConfig:
     # Weight of a measured box size in the exponential smoothing of w, h: higher follows real
     # size changes faster, lower rides out DBSCAN boxes that change with the corners found.
     size_alpha: float = 0.3
+    # Variance ((px/frame)^2 per period) of a detection's mean residual flow taken as a measure
+    # of the target's velocity beside its centroid: a blob's centroid moves with the part of the
+    # vehicle seen (entering an occluder, fragments, a merged neighbour), its corners' flow with
+    # the vehicle; on the centroid alone a car driving under a tree stood still and its coasting
+    # track drifted back with the ground. Lower trusts the flow more. None: centroid only (the
+    # paper's filter). Full system, bench.track's clips, seeds 0-3 (20 runs), None -> 0.25 ->
+    # 0.05: MOTA summed 8.96 -> 9.38 -> 9.47, IDF1 11.82 -> 12.10 -> 12.27, look-alike ID
+    # switches 273 -> 231 -> 212 (busy 221 -> 177 -> 160); egtest01 IoU 0.637 -> 0.639, truck4
+    # recall 0.15 -> 0.27 (0.05).
+    flow_var: float | None = 0.05
 
     def __post_init__(self) -> None:
         for n in ("process_var", "measurement_var_px2", "noise_period_s"):
             _require(self, n, _finite(getattr(self, n)) and getattr(self, n) > 0, "a finite number > 0")
+        _require(self, "flow_var", self.flow_var is None or (_finite(self.flow_var) and self.flow_var > 0),
+                 "None or a finite number > 0")
         _require(self, "initial_var", _finite(self.initial_var) and self.initial_var >= 0, "a finite number >= 0")
         _require(self, "size_alpha", _finite(self.size_alpha) and 0 < self.size_alpha <= 1, "in (0, 1]")
 

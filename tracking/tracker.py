@@ -253,11 +253,14 @@ class Tracker:
                         found = None
                 if found is not None:
                     box, e.searched = np.asarray(found, float).reshape(4), True
+            # A motion detection's corners move with the vehicle whatever part of it the blob
+            # holds: their flow measures the velocity (a search's box has none).
+            v_meas = det_flow[j] / dt_s if box is not None and not e.searched and dt_s > 0 else None
             if part and not e.searched and cfg.contain_fragments:
                 # No search confirmed it: only part of the target (or a blob around it) was seen.
-                e.filt.correct(shift_to_contain(e.filt.xywh_px, box), update_size=False)
+                e.filt.correct(shift_to_contain(e.filt.xywh_px, box), update_size=False, velocity_px_s=v_meas)
             elif box is not None:
-                e.filt.correct(box, update_size=e.searched or e.action is not TrackAction.SPLIT)
+                e.filt.correct(box, update_size=e.searched or e.action is not TrackAction.SPLIT, velocity_px_s=v_meas)
             e.measured = None if box is None else tuple(float(v) for v in box)
             measured = box is not None
             e.age += 1
