@@ -743,10 +743,23 @@ _FP_HEADS = {"duplicate": "second box", "merged": "on two vehicles", "part": "pa
              "misfit": "misfit", "background": "background"}
 
 
+def _share_rows(sims: Sequence[SimResult], of: str, heads: dict[str, str], total: str, label: str) -> list[str]:
+    """A table of ``SimResult.<of>`` (counts by cause) as shares of each scenario's ``total``
+    (``MatchCounts`` fields summed, e.g. ``"tp+fn"``, in a column headed ``label``)."""
+    out = [f"| scenario | {label} | " + " | ".join(heads.values()) + " |",
+           "|---|---|" + "---|" * len(heads)]
+    for r in sims:
+        n = sum(getattr(r.counts, k) for k in total.split("+"))
+        causes = getattr(r, of)
+        out.append(f"| {r.name} | {n} | "
+                   + " | ".join(_pct(causes.get(c, 0) / n if n else float("nan")) for c in heads) + " |")
+    return out
+
+
 def _cause_tables(sims: Sequence[SimResult]) -> list[str]:
     """Where recall and precision are lost (vision only): the misses and false positives of
     the table above by cause, as shares of the demanded vehicle-frames and of the detections."""
-    out = [
+    return [
         "**Where recall is lost** (vision only): each miss above by the first cause that holds, going",
         "back down the detection chain (`bench.detect.MISS_CAUSES`): a confirmed box with IoU >= 0.3",
         "matched to another vehicle; a raw blob with IoU >= 0.3 not yet confirmed by persistency; a",
@@ -756,15 +769,7 @@ def _cause_tables(sims: Sequence[SimResult]) -> list[str]:
         "outlier (its motion not told from the ground's); no tracked corner on it; no motion estimate",
         "(the first frame). Shares of the demanded vehicle-frames (recall = 1 - their sum).",
         "",
-        "| scenario | demanded | " + " | ".join(_MISS_HEADS[c] for c in MISS_CAUSES) + " |",
-        "|---|---|" + "---|" * len(MISS_CAUSES),
-    ]
-    for r in sims:
-        demanded = r.counts.tp + r.counts.fn
-        out.append(f"| {r.name} | {demanded} | "
-                   + " | ".join(_pct(r.miss_causes.get(c, 0) / demanded if demanded else float("nan"))
-                                for c in MISS_CAUSES) + " |")
-    out += [
+        *_share_rows(sims, "miss_causes", {c: _MISS_HEADS[c] for c in MISS_CAUSES}, "tp+fn", "demanded"),
         "",
         "**Where precision is lost** (vision only): each false positive by the first that holds",
         "(`bench.detect.FP_CAUSES`): IoU >= 0.3 with a vehicle another detection matched (a second",
@@ -772,15 +777,9 @@ def _cause_tables(sims: Sequence[SimResult]) -> list[str]:
         "too small for it); overlapping a vehicle otherwise; overlapping none. Shares of the",
         "detections scored (true and false positives; precision = 1 - their sum).",
         "",
-        "| scenario | detections | " + " | ".join(_FP_HEADS[c] for c in FP_CAUSES) + " |",
-        "|---|---|" + "---|" * len(FP_CAUSES),
+        *_share_rows(sims, "fp_causes", {c: _FP_HEADS[c] for c in FP_CAUSES}, "tp+fp", "detections"),
+        "",
     ]
-    for r in sims:
-        scored = r.counts.tp + r.counts.fp
-        out.append(f"| {r.name} | {scored} | "
-                   + " | ".join(_pct(r.fp_causes.get(c, 0) / scored if scored else float("nan")) for c in FP_CAUSES)
-                   + " |")
-    return out + [""]
 
 
 def render_markdown(sims: Sequence[SimResult], reals: Sequence[RealResult], skipped: Sequence[str], command: str) -> str:
