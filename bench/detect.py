@@ -62,7 +62,7 @@ from bench.datasets import (
 )
 from bench.report import BENCHMARKS_MD, provenance, write_section
 from tracking.config import MotionConfig
-from tracking.geometry import apply_homography, iou_matrix
+from tracking.geometry import apply_homography, iou_matrix, overlap_ratios
 from tracking.motion import HomographyPrior
 from tracking.pipeline import Pipeline
 from tracking.types import Frame
@@ -230,17 +230,6 @@ two or more vehicles in view; ``part``, at least half of it lies on one vehicle;
 a vehicle otherwise; ``background``, it overlaps none (parallax, a shadow, noise)."""
 
 
-def _coverage(a_xywh: np.ndarray, b_xywh: np.ndarray) -> np.ndarray:
-    """(len(a), len(b)) intersection areas divided by b's areas: how much of each b each a covers."""
-    a = np.asarray(a_xywh, float).reshape(-1, 1, 4)
-    b = np.asarray(b_xywh, float).reshape(1, -1, 4)
-    iw = np.minimum(a[..., 0] + a[..., 2], b[..., 0] + b[..., 2]) - np.maximum(a[..., 0], b[..., 0])
-    ih = np.minimum(a[..., 1] + a[..., 3], b[..., 1] + b[..., 3]) - np.maximum(a[..., 1], b[..., 1])
-    inter = np.maximum(iw, 0.0) * np.maximum(ih, 0.0)
-    area = b[..., 2] * b[..., 3]
-    return np.divide(inter, area, out=np.zeros_like(inter), where=area > 0)
-
-
 def error_causes(
     det_xywh_px: np.ndarray,
     blob_xywh_px: np.ndarray,
@@ -266,8 +255,8 @@ def error_causes(
     miss = dict.fromkeys(MISS_CAUSES, 0)
     fp = dict.fromkeys(FP_CAUSES, 0)
     blob_iou = iou_matrix(blobs, gt) if len(blobs) and len(gt) else np.zeros((len(blobs), len(gt)))
-    blob_cov = _coverage(blobs, gt)  # share of each vehicle each blob covers
-    on_vehicle = _coverage(gt, blobs).T  # share of each blob on each vehicle
+    # (blobs, vehicles): the share of each vehicle each blob covers, and of each blob on each vehicle.
+    blob_cov, on_vehicle = overlap_ratios(gt, blobs)
     covers = blob_cov[:, view] >= 0.5
     blob_merged = covers.sum(axis=1) >= 2
     if corners_px is not None:
@@ -293,8 +282,7 @@ def error_causes(
             cause = ("unclustered" if n_out >= min_points else "few_outliers" if n_out else
                      "inliers_only" if inside.any() else "no_corners")
         miss[cause] += 1
-    det_cov = _coverage(det_xywh_px, gt)
-    det_on = _coverage(gt, det_xywh_px).T
+    det_cov, det_on = overlap_ratios(gt, det_xywh_px)
     taken = m.eligible & m.gt_matched
     for d in np.flatnonzero(~m.det_matched & ~m.excused):
         if (m.iou[d, taken] >= iou_threshold).any():
