@@ -50,6 +50,7 @@ __all__ = [
     "initial_covariance",
     "measurement_noise",
     "flow_noise",
+    "joint_noise",
     "homography_jacobian",
     "carry_state",
     "carry_with_jacobian",
@@ -61,6 +62,7 @@ __all__ = [
 ]
 
 MEASUREMENT = np.array([[1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0]])  # z = centroid
+_JOINT_MEASUREMENT = np.eye(4)  # z = centroid and velocity
 
 
 def transition(dt_s: float) -> np.ndarray:
@@ -151,10 +153,15 @@ def correct(x: np.ndarray, p: np.ndarray, z_xy: np.ndarray, config: KalmanConfig
     x, p = np.asarray(x, float), np.asarray(p, float)
     if z_v_px_s is None:
         return kf_update(x, p, np.asarray(z_xy, float).reshape(2), measurement_noise(config), MEASUREMENT)
+    z = np.concatenate([np.asarray(z_xy, float).reshape(2), np.asarray(z_v_px_s, float).reshape(2)])
+    return kf_update(x, p, z, joint_noise(config), _JOINT_MEASUREMENT)
+
+
+def joint_noise(config: KalmanConfig) -> np.ndarray:
+    """R of a centroid and a flow velocity measured together: their noises are independent."""
     r = np.zeros((4, 4))
     r[:2, :2], r[2:, 2:] = measurement_noise(config), flow_noise(config)
-    z = np.concatenate([np.asarray(z_xy, float).reshape(2), np.asarray(z_v_px_s, float).reshape(2)])
-    return kf_update(x, p, z, r, np.eye(4))
+    return r
 
 
 class BoxFilter:
@@ -168,6 +175,7 @@ class BoxFilter:
         self.kf.P = initial_covariance(config)
         self.kf.H = MEASUREMENT.copy()
         self.kf.R = measurement_noise(config)
+        self._r_joint = None if config.flow_var is None else joint_noise(config)  # built once, not per frame
         self.wh_px = b[2:].copy()
 
     @property
@@ -198,10 +206,9 @@ class BoxFilter:
         ``flow_var`` is set."""
         b = np.asarray(xywh_px, float).reshape(4)
         c = b[:2] + b[2:] / 2
-        if velocity_px_s is not None and self.config.flow_var is not None and np.isfinite(velocity_px_s).all():
-            r = np.zeros((4, 4))
-            r[:2, :2], r[2:, 2:] = self.kf.R, flow_noise(self.config)
-            self.kf.update(np.concatenate([c, np.asarray(velocity_px_s, float).reshape(2)]), R=r, H=np.eye(4))
+        if velocity_px_s is not None and self._r_joint is not None and np.isfinite(velocity_px_s).all():
+            self.kf.update(np.concatenate([c, np.asarray(velocity_px_s, float).reshape(2)]), R=self._r_joint,
+                           H=_JOINT_MEASUREMENT)
         else:
             self.kf.update(c)
         if update_size:
