@@ -170,6 +170,26 @@ def test_box_is_carried_through_the_homography_before_matching() -> None:
     assert all(len(o) == 0 for o in out) and state.next_id == 5
 
 
+def test_a_briefly_missed_car_is_carried_on_by_its_own_motion() -> None:
+    """A car driving 3 px/frame against a ground that pans -3 px/frame stands still in the
+    image: missed for two frames, its carried box stays on it, not on the ground it left."""
+    pan = np.array([[1.0, 0.0, -3.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]])
+    car = Detections(np.array([BOX]), np.ones(1), np.full(1, 5), np.array([[3.0, 0.0]]))
+    missed = Detections(np.zeros((0, 4)), np.zeros(0), np.zeros(0, dtype=int), np.zeros((0, 2)))
+    for carry_flow, drift_px in ((True, 0.0), (False, -3.0)):
+        cfg = replace(CFG, carry_flow=carry_flow)
+        state = CandidateSet()
+        for _ in range(4):
+            state, out = update_persistence(state, car, pan, cfg)
+        assert len(out) == 1  # confirmed, and matched each frame
+        for k in (1, 2):
+            state, out = update_persistence(state, missed, pan, cfg)
+            np.testing.assert_allclose(out.xywh_px, [np.add(BOX, [k * drift_px, 0, 0, 0])])
+        # Back after the gap, the car's blob still matches its candidate.
+        state, out = update_persistence(state, car, pan, cfg)
+        assert [c.id for c in state.candidates] == [0]
+
+
 def test_carry_boxes_maps_corners() -> None:
     scale = np.diag([2.0, 2.0, 1.0])
     carried = carry_boxes(np.array([[10.0, 20.0, 4.0, 6.0]]), scale)

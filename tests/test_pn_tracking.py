@@ -107,16 +107,22 @@ def test_three_look_alike_cars_in_a_queue_keep_their_ids_through_stale_merged_bl
     persistency rule carries over a blob that had merged 2 and 4 while each is also detected
     on its own. With ``AssociationConfig.merge_takes_own`` each track takes its car's own
     detection and every car keeps one ID; without it, car 4's own detection is born as a second
-    track beside its coasting one, which is dropped as the duplicate (an ID switch at frame 81)."""
+    track beside its coasting one, which is dropped as the duplicate (an ID switch at frame 81).
+    That premise holds where the carried blob stays behind with the ground
+    (``DetectConfig.carry_flow`` off); carried on by its flow, it keeps up with the pair and no
+    longer costs car 4 its ID either way: the defaults keep all three."""
     own = PipelineConfig()
-    merge_first = replace(own, tracker=replace(own.tracker, association=replace(
+    static = replace(own, detect=replace(own.detect, carry_flow=False))
+    merge_first = replace(static, tracker=replace(own.tracker, association=replace(
         own.tracker.association, merge_takes_own=False)))
-    (rows, rows_before), gt = _fly_each(scenarios.build("occlusion", seed=0, n_frames=149), (own, merge_first))
+    (rows, rows_static, rows_before), gt = _fly_each(scenarios.build("occlusion", seed=0, n_frames=149),
+                                                      (own, static, merge_first))
     span = range(60, 149)
-    for vid in (1, 2, 4):
-        ids, n_seen = _ids_on(vid, rows, gt, span)
-        assert len(ids) >= 0.8 * n_seen, f"vehicle {vid} covered in only {len(ids)}/{n_seen} frames"
-        assert len(set(ids)) == 1, f"vehicle {vid} changed ID: {ids}"
+    for r in (rows, rows_static):
+        for vid in (1, 2, 4):
+            ids, n_seen = _ids_on(vid, r, gt, span)
+            assert len(ids) >= 0.8 * n_seen, f"vehicle {vid} covered in only {len(ids)}/{n_seen} frames"
+            assert len(set(ids)) == 1, f"vehicle {vid} changed ID: {ids}"
     assert len(set(_ids_on(4, rows_before, gt, span)[0])) > 1  # the premise: Merge first loses car 4's ID
 
 

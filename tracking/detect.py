@@ -19,7 +19,8 @@ runs between them from side to side (:func:`_split_convoys`); corners
 on a moving cast shadow (the ground's texture under a gain) are left out of boxes
 (:func:`shadow_at`), since a shadow moves with its vehicle but is not part of it; and a
 confirmed candidate missed for a frame or two is still reported at its carried box (``coast``),
-bridging single-frame dropouts.
+bridging single-frame dropouts; boxes are carried by the homography and by their own last
+residual flow (``carry_flow``), so a missed car is reported where it drove to.
 """
 
 from __future__ import annotations
@@ -916,6 +917,8 @@ class Candidate:
     hits: tuple[bool, ...]
     misses: int = 0
     confirmed: bool = False
+    # Its last blob's residual flow (px/frame), (0, 0) where unknown.
+    flow_px: tuple[float, float] = (0.0, 0.0)
 
 
 @dataclass(frozen=True, slots=True)
@@ -963,8 +966,10 @@ def update_persistence(
     """Advance the candidates by one frame; return the new state and the confirmed detections.
 
     Earlier boxes are carried through ``h_prev_to_cur`` (None: no motion estimate, they stay
-    put) and matched to this frame's blobs by centre distance (<= ``match_dist_px``, closest first): centres still match a small fast car whose
-    boxes no longer overlap. A candidate is confirmed once it has ``confirm_hits`` hits in its
+    put) and, with ``carry_flow``, on by their last blob's residual flow (a moving vehicle,
+    not the ground under it), and matched to this frame's blobs by centre distance
+    (<= ``match_dist_px``, closest first): centres still match a small fast car whose boxes no
+    longer overlap. A candidate is confirmed once it has ``confirm_hits`` hits in its
     last ``window_frames`` frames and stays confirmed until ``max_misses`` consecutive misses
     drop it. Unmatched blobs start new candidates. Returned: the blobs of confirmed candidates
     and, with ``coast``, the carried boxes of confirmed candidates missed in this frame but
@@ -972,7 +977,11 @@ def update_persistence(
     lose a target.
     """
     carried = carry_boxes(np.array([c.xywh_px for c in state.candidates]).reshape(-1, 4), h_prev_to_cur)
+    if config.carry_flow and len(carried):
+        carried[:, :2] += np.array([c.flow_px for c in state.candidates], float)
     det_xywh = np.asarray(detections.xywh_px, float).reshape(-1, 4)
+    det_flow = (np.zeros((len(det_xywh), 2)) if detections.flow_px is None
+                else np.nan_to_num(np.asarray(detections.flow_px, float).reshape(-1, 2)))
     match = dict(_greedy_match(carried, det_xywh, config.match_dist_px))
     win = config.window_frames
     out: list[Candidate] = []
@@ -990,13 +999,15 @@ def update_persistence(
             continue
         hits = (cand.hits + (True,))[-win:]
         confirmed = cand.confirmed or sum(hits) >= config.confirm_hits
-        out.append(Candidate(cand.id, tuple(float(v) for v in det_xywh[j]), hits, 0, confirmed))
+        out.append(Candidate(cand.id, tuple(float(v) for v in det_xywh[j]), hits, 0, confirmed,
+                             (float(det_flow[j, 0]), float(det_flow[j, 1]))))
         if confirmed:
             emit.append(j)
     next_id = state.next_id
     for j in sorted(set(range(len(det_xywh))) - set(match.values())):
         confirmed = config.confirm_hits <= 1
-        out.append(Candidate(next_id, tuple(float(v) for v in det_xywh[j]), (True,), 0, confirmed))
+        out.append(Candidate(next_id, tuple(float(v) for v in det_xywh[j]), (True,), 0, confirmed,
+                             (float(det_flow[j, 0]), float(det_flow[j, 1]))))
         next_id += 1
         if confirmed:
             emit.append(j)
