@@ -197,6 +197,32 @@ def test_a_scan_restoration_is_published_only_once_a_detection_measures_it() -> 
     assert [(t.id, t.probation) for t in published(trk.tracks)] == [(5, False)]
 
 
+def test_a_scan_restoration_is_confirmed_on_its_car_not_by_a_neighbour_near_it() -> None:
+    """Out-of-view, seed 0, frame 265: the scan restored car 2 as two look-alikes came back
+    side by side, and the first detection was car 1's, 1.5 box lengths off. Within the near
+    gate, a confirmed track takes such a detection; the restoration must not (it would take
+    car 2's ID onto car 1): the detection is car 1's to claim, or a new track."""
+    restored, neighbour = np.array([200.0, 200, 30, 16]), (155.0, 200, 30, 16)
+    asked: list[tuple[float, ...]] = []
+
+    def claim(d, flow, taken):
+        asked.append(tuple(d))
+        return 1
+
+    trk = Tracker(TrackerConfig(), ids=itertools.count(10))
+    trk.restore(2, restored)
+    trk.update(_dets(neighbour), np.eye(3), 0.04, (640, 480), search=lambda t: restored, claim=claim)
+    tracks = {t.id: t for t in trk.tracks}
+    assert asked == [neighbour] and sorted(tracks) == [1, 2]
+    assert tracks[2].probation and tracks[2].xywh_px == pytest.approx(tuple(restored))
+    assert tracks[1].xywh_px == pytest.approx(neighbour)
+    # A confirmed track (not on probation) takes the same near detection as its own.
+    trk = Tracker(TrackerConfig(confirm_hits=1, window_frames=1), ids=itertools.count(1))
+    trk.update(_dets(tuple(restored)), np.eye(3), 0.04, (640, 480))
+    (t,) = trk.update(_dets(neighbour), np.eye(3), 0.04, (640, 480))
+    assert t.id == 1 and t.action.name == "NEAR"
+
+
 def test_a_detection_takes_over_the_id_of_a_scans_unconfirmed_restoration() -> None:
     """The scan restored ID 5 on a chance match (out-of-view, seed 0: on empty ground at the
     top while the car came back at the bottom). The car's detection may claim 5 all the same:

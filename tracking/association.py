@@ -31,7 +31,8 @@ detection, in this order (each step sees only what the earlier ones left free):
    a track left in a Merge competes here too: its car was also detected on its own beside the
    blob it lies in, and that detection is its (the blob is another car's, or a merged blob
    the persistency rule carried over from an earlier frame); left new, it would be born again
-   beside its own track, or claimed by a lost look-alike.
+   beside its own track, or claimed by a lost look-alike. ``associate``'s ``near_ok`` leaves
+   some tracks out of this step (the tracker's scan restorations on probation).
 6. Weak: NA for the track; for the detection, NA too unless ``weak_blocks_birth``.
 7. What is left is NA: a new candidate.
 """
@@ -115,8 +116,11 @@ def _greedy(score: np.ndarray, valid: np.ndarray) -> list[tuple[int, int]]:
     return pairs
 
 
-def associate(det_xywh_px: np.ndarray, trk_xywh_px: np.ndarray, config: AssociationConfig) -> Association:
-    """Flags and their resolution between this frame's detections and the predicted track boxes."""
+def associate(det_xywh_px: np.ndarray, trk_xywh_px: np.ndarray, config: AssociationConfig,
+              near_ok: np.ndarray | None = None) -> Association:
+    """Flags and their resolution between this frame's detections and the predicted track boxes.
+
+    ``near_ok`` (per track, default all): the tracks that may take a near detection (step 5)."""
     d = np.asarray(det_xywh_px, float).reshape(-1, 4)
     t = np.asarray(trk_xywh_px, float).reshape(-1, 4)
     r_d, r_t = overlap_ratios(d, t)
@@ -164,6 +168,8 @@ def associate(det_xywh_px: np.ndarray, trk_xywh_px: np.ndarray, config: Associat
         size = np.maximum(t[:, 2], t[:, 3])[:, None]
         dist = np.linalg.norm(ct[:, None, :] - cd[None, :, :], axis=2) / np.maximum(size, 1e-9)
         near = (dist <= config.near_gate) & (size > 0) & free_t[:, None] & new_d[None, :]
+        if near_ok is not None:
+            near &= np.asarray(near_ok, bool).reshape(-1, 1)
         assign(_greedy(-dist, near), TrackAction.NEAR)
 
     if config.weak_blocks_birth:

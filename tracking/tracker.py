@@ -226,7 +226,13 @@ class Tracker:
                     else np.asarray(detections.flow_px, float).reshape(-1, 2))
         boxes = np.array([e.filt.xywh_px for e in self._entries]).reshape(-1, 4)
         tentative = np.array([e.state is TrackState.TENTATIVE for e in self._entries], bool)
-        assoc = associate(det, boxes, cfg.association)
+        # A scan's restoration is shown by a detection on it, not by one up to the near gate
+        # away: the whole frame offered it a look-alike, and the neighbour it returned with is
+        # what the gate would hand it (out-of-view seed 0, frame 265: car 2 restored, the
+        # first detection on car 1 two box lengths off, which took car 2's ID and left car 2
+        # a new one).
+        near_ok = np.array([not e.probation for e in self._entries], bool)
+        assoc = associate(det, boxes, cfg.association, near_ok)
 
         live, removed, dropped = [], [], []
         for i, (e, act, j) in enumerate(zip(self._entries, assoc.track_action, assoc.track_det)):
