@@ -342,3 +342,43 @@ def test_a_track_moved_without_a_lesson_searches_by_flow_only_near_its_predictio
         assert (found is not None) == found_it, action
         if found_it:
             assert np.abs(np.asarray(found) - box(the_car, then)).max() < 1.0
+
+
+def test_a_target_lost_again_soon_after_its_return_keeps_the_velocity_it_was_lost_with() -> None:
+    """pan-convoy, seed 0: car 1 came back into view for 7 frames, too few for a travel
+    velocity of its own, and left again. Carried on at its filter's few-frame velocity
+    ((109, 37) px/s against the (66, 9) it was lost with, the truth about (70, 5)), it was
+    looked for 6 box lengths from where it came back. The old velocity goes on, carried into
+    each new image like the lost box; a travel velocity of its own, once it has one, wins."""
+    rng = np.random.default_rng(3)
+    bg = ground(rng)
+    the_car = car(rng)
+    travel = (66.0, 9.0)
+    zoom = np.diag([1.5, 1.5, 1.0])  # the camera descends between the return and the new loss
+
+    def life(pool: ModelPool, xy: tuple[int, int], t0_ns: int, frames: int, travel_px_s) -> Track:
+        for k in range(frames):
+            b = tuple(float(v) for v in box(the_car, xy))
+            t = Track(1, TrackState.CONFIRMED, b, (109.0, 37.0), 1.0, 10, 10, 0, 0.0, TrackAction.CORRECT, False, b,
+                      travel_px_s)
+            pool.begin_frame(np.eye(3), 0.04)
+            pool.update(paste(bg, (the_car, xy)), (t,), (), t0_ns + k * 40_000_000)
+        return t
+
+    for own in (None, (90.0, 5.0)):
+        pool = ModelPool(LearningConfig())
+        gone = life(pool, (60, 100), 0, 6, travel)
+        pool.update(bg, (), (gone,), 6 * 40_000_000)
+        np.testing.assert_allclose(pool.lost[1].velocity_px_s, travel)
+        back = (62, 100)
+        pool.begin_frame(np.eye(3), 0.04)
+        assert pool.claim(paste(bg, (the_car, back)))(box(the_car, back)) == 1 and not pool.lost
+        gone = life(pool, back, 8 * 40_000_000, 6, own)
+        pool.begin_frame(zoom, 0.04)
+        pool.update(bg, (), (gone,), 15 * 40_000_000)
+        np.testing.assert_allclose(pool.lost[1].velocity_px_s, np.multiply(1.5, travel) if own is None else own)
+    # A target never lost before has only its filter's velocity to go on.
+    pool = ModelPool(LearningConfig())
+    gone = life(pool, (60, 100), 0, 6, None)
+    pool.update(bg, (), (gone,), 6 * 40_000_000)
+    np.testing.assert_allclose(pool.lost[1].velocity_px_s, (109.0, 37.0))

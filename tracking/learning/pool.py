@@ -26,7 +26,8 @@ A lost target is only accepted where it could have got to: its last box is carri
 frame-to-frame homographies (so a target that left the view is looked for where the ground it
 stood on went) and the reach grows at ``max_speed_boxes_s`` box lengths per second unseen.
 This is what keeps a look-alike that just left through the top from claiming a car in the
-middle of the image.
+middle of the image. A lost target is carried on at the track's travel velocity; one lost
+again before its restored track had one keeps the velocity it was lost with the first time.
 
 Nothing learns from a search result, a coasting track or a lost target (no learning while a
 target is unseen). Each target's random generator is seeded from (config seed, track id).
@@ -134,13 +135,18 @@ class ModelPool:
         # Scan restorations no detection has confirmed yet: their lost state, still carried, to go
         # back to if the tracker ends the probation (``TrackerConfig.restore_probation_s``).
         self._probation: dict[int, LostTarget] = {}
+        # Restored targets without a travel velocity of their own yet (Track.travel_velocity_px_s):
+        # their lost state, still carried, whose velocity they keep if lost again.
+        self._heritage: dict[int, LostTarget] = {}
 
     def begin_frame(self, h_prev_to_cur: np.ndarray | None, dt_s: float) -> None:
         """Call before the frame's tracker update: carries the lost targets' last boxes into
         this frame; ``revived`` then collects this frame's restorations."""
         self.revived = []
         self._dt_s = float(dt_s)
-        for lt in (*self.lost.values(), *self._probation.values()):
+        # Each once: a scan's restoration is both on probation and a heritage.
+        for lt in {id(lt): lt for lt in (*self.lost.values(), *self._probation.values(),
+                                         *self._heritage.values())}.values():
             lt.carry(h_prev_to_cur, dt_s)
 
     def _rng(self, track_id: int) -> np.random.Generator:
@@ -153,6 +159,7 @@ class ModelPool:
         lt.model.last_xywh_px = np.asarray(box_xywh_px, float).reshape(4)
         self.models[track_id] = lt.model
         self.revived.append(track_id)
+        self._heritage[track_id] = lt
         return lt
 
     # ------------------------------------------------------------------ tracker seams
@@ -216,11 +223,20 @@ class ModelPool:
                 self.lost[t.id] = self._probation.pop(t.id)
         for t in dropped:
             self.models.pop(t.id, None)
+            self._heritage.pop(t.id, None)
+        for t in tracks:
+            if t.travel_velocity_px_s is not None:
+                self._heritage.pop(t.id, None)
         for t in removed:
             model = self.models.pop(t.id, None)
+            heritage = self._heritage.pop(t.id, None)
             if model is not None:
                 # Carried on at its travel velocity: the filter's is noisy and slows at the border.
-                v = t.velocity_px_s if t.travel_velocity_px_s is None else t.travel_velocity_px_s
+                # A target restored too recently to have one keeps the one it was lost with: a
+                # few frames' filter velocity is far noisier (pan-convoy seed 0, car 1 back in
+                # view for 7 frames: (109, 37) px/s against its (66, 9) and the truth's (70, 5)).
+                v = (t.travel_velocity_px_s if t.travel_velocity_px_s is not None
+                     else heritage.velocity_px_s if heritage is not None else t.velocity_px_s)
                 self.lost[t.id] = LostTarget(model, int(t_ns), np.asarray(t.xywh_px, float), np.asarray(v, float))
         rc = self.config.reacquire
         for tid in [tid for tid, lt in self.lost.items() if (t_ns - lt.lost_t_ns) * 1e-9 > rc.lost_timeout_s]:
@@ -260,6 +276,8 @@ class ModelPool:
         self._stale = {t.id for t in tracks if t.id in self.models and t.id not in seen and not t.searched}
         for tid in [tid for tid in self._learnt_at if tid not in self.models]:
             del self._learnt_at[tid]
+        for tid in [tid for tid in self._heritage if tid not in self.models]:
+            del self._heritage[tid]
         return lessons
 
     # ------------------------------------------------------------------ re-capture
