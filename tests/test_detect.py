@@ -188,6 +188,14 @@ def test_a_briefly_missed_car_is_carried_on_by_its_own_motion() -> None:
         # Back after the gap, the car's blob still matches its candidate.
         state, out = update_persistence(state, car, pan, cfg)
         assert [c.id for c in state.candidates] == [0]
+    # One frame pair whose flow is off (a dropped frame doubles every blob's flow) does not
+    # carry the car away: the median of the last three flows does.
+    glitch = Detections(np.array([BOX]), np.ones(1), np.full(1, 5), np.array([[6.0, 0.0]]))
+    state = CandidateSet()
+    for d in (car, car, car, glitch):
+        state, out = update_persistence(state, d, pan, CFG)
+    state, out = update_persistence(state, missed, pan, CFG)
+    np.testing.assert_allclose(out.xywh_px, [BOX])
 
 
 def test_carry_boxes_maps_corners() -> None:

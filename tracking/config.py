@@ -301,7 +301,8 @@ class DetectConfig:
     # Carry a candidate by its own last residual flow as well as by the homography: it was seen
     # because it moves. Without, a car the detector briefly misses is reported where the
     # ground under it went (occlusion seed 1, frames 595-596: 3 px a frame behind a car
-    # driving into a tree's shade), and the track it corrects learns to slow down.
+    # driving into a tree's shade), and the track it corrects learns to slow down. The median
+    # of its last three blobs' flows: one bad frame pair does not send it off ahead.
     carry_flow: bool = True
     # Largest centre distance for a candidate to match (after carrying by H): vs. mix-ups.
     match_dist_px: float = 20.0

@@ -917,8 +917,8 @@ class Candidate:
     hits: tuple[bool, ...]
     misses: int = 0
     confirmed: bool = False
-    # Its last blob's residual flow (px/frame), (0, 0) where unknown.
-    flow_px: tuple[float, float] = (0.0, 0.0)
+    # Its last blobs' residual flows (px/frame), newest last, at most FLOW_MEMORY.
+    flows_px: tuple[tuple[float, float], ...] = ()
 
 
 @dataclass(frozen=True, slots=True)
@@ -927,6 +927,19 @@ class CandidateSet:
 
     candidates: tuple[Candidate, ...] = ()
     next_id: int = 0
+
+
+# Blob flows a candidate remembers: it is carried by their per-axis median, so one frame pair
+# with a bad homography or a dropped frame (egtest01 frame 1475: every blob's flow doubled)
+# does not send a missed candidate off ahead of its car.
+FLOW_MEMORY = 3
+
+
+def _carry_flow_px(cand: Candidate) -> tuple[float, float]:
+    if not cand.flows_px:
+        return (0.0, 0.0)
+    m = np.median(np.asarray(cand.flows_px, float), axis=0)
+    return (float(m[0]), float(m[1]))
 
 
 def carry_boxes(xywh_px: np.ndarray, h_prev_to_cur: np.ndarray | None) -> np.ndarray:
@@ -966,9 +979,9 @@ def update_persistence(
     """Advance the candidates by one frame; return the new state and the confirmed detections.
 
     Earlier boxes are carried through ``h_prev_to_cur`` (None: no motion estimate, they stay
-    put) and, with ``carry_flow``, on by their last blob's residual flow (a moving vehicle,
-    not the ground under it), and matched to this frame's blobs by centre distance
-    (<= ``match_dist_px``, closest first): centres still match a small fast car whose boxes no
+    put) and, with ``carry_flow``, on by the median of their last ``FLOW_MEMORY`` blobs'
+    residual flows (a moving vehicle, not the ground under it), and matched to this frame's
+    blobs by centre distance (<= ``match_dist_px``, closest first): centres still match a small fast car whose boxes no
     longer overlap. A candidate is confirmed once it has ``confirm_hits`` hits in its
     last ``window_frames`` frames and stays confirmed until ``max_misses`` consecutive misses
     drop it. Unmatched blobs start new candidates. Returned: the blobs of confirmed candidates
@@ -978,10 +991,15 @@ def update_persistence(
     """
     carried = carry_boxes(np.array([c.xywh_px for c in state.candidates]).reshape(-1, 4), h_prev_to_cur)
     if config.carry_flow and len(carried):
-        carried[:, :2] += np.array([c.flow_px for c in state.candidates], float)
+        carried[:, :2] += np.array([_carry_flow_px(c) for c in state.candidates], float).reshape(-1, 2)
     det_xywh = np.asarray(detections.xywh_px, float).reshape(-1, 4)
-    det_flow = (np.zeros((len(det_xywh), 2)) if detections.flow_px is None
-                else np.nan_to_num(np.asarray(detections.flow_px, float).reshape(-1, 2)))
+    det_flow = (np.full((len(det_xywh), 2), np.nan) if detections.flow_px is None
+                else np.asarray(detections.flow_px, float).reshape(-1, 2))
+
+    def flows(old: tuple[tuple[float, float], ...], j: int) -> tuple[tuple[float, float], ...]:
+        f = det_flow[j]
+        return old if not np.isfinite(f).all() else (old + ((float(f[0]), float(f[1])),))[-FLOW_MEMORY:]
+
     match = dict(_greedy_match(carried, det_xywh, config.match_dist_px))
     win = config.window_frames
     out: list[Candidate] = []
@@ -1000,14 +1018,14 @@ def update_persistence(
         hits = (cand.hits + (True,))[-win:]
         confirmed = cand.confirmed or sum(hits) >= config.confirm_hits
         out.append(Candidate(cand.id, tuple(float(v) for v in det_xywh[j]), hits, 0, confirmed,
-                             (float(det_flow[j, 0]), float(det_flow[j, 1]))))
+                             flows(cand.flows_px, j)))
         if confirmed:
             emit.append(j)
     next_id = state.next_id
     for j in sorted(set(range(len(det_xywh))) - set(match.values())):
         confirmed = config.confirm_hits <= 1
         out.append(Candidate(next_id, tuple(float(v) for v in det_xywh[j]), (True,), 0, confirmed,
-                             (float(det_flow[j, 0]), float(det_flow[j, 1]))))
+                             flows((), j)))
         next_id += 1
         if confirmed:
             emit.append(j)
