@@ -936,6 +936,7 @@ FLOW_MEMORY = 3
 
 
 def _carry_flow_px(cand: Candidate) -> tuple[float, float]:
+    """The per-axis median of the candidate's remembered flows, (0, 0) with none."""
     if not cand.flows_px:
         return (0.0, 0.0)
     m = np.median(np.asarray(cand.flows_px, float), axis=0)
