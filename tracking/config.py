@@ -298,11 +298,11 @@ class DetectConfig:
     # Report confirmed candidates at their carried box while briefly missed: bridges one-frame
     # dropouts, at the price of a ghost for up to max_misses - 1 frames after a target stops.
     coast: bool = True
-    # Carry a candidate by its own last residual flow as well as by the homography: it was seen
-    # because it moves. Without, a car the detector briefly misses is reported where the
-    # ground under it went (occlusion seed 1, frames 595-596: 3 px a frame behind a car
-    # driving into a tree's shade), and the track it corrects learns to slow down. The median
-    # of its last three blobs' flows: one bad frame pair does not send it off ahead.
+    # Carry a candidate by its own residual flow (the median of its last three blobs': one bad
+    # frame pair does not send it off ahead) as well as by the homography: it was seen because
+    # it moves. Without, a car the detector briefly misses is reported where the ground under
+    # it went (occlusion seed 1, frames 595-596: 3 px a frame behind a car driving into a
+    # tree's shade), and the track it corrects learns to slow down.
     carry_flow: bool = True
     # Largest centre distance for a candidate to match (after carrying by H): vs. mix-ups.
     match_dist_px: float = 20.0

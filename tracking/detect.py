@@ -19,8 +19,8 @@ runs between them from side to side (:func:`_split_convoys`); corners
 on a moving cast shadow (the ground's texture under a gain) are left out of boxes
 (:func:`shadow_at`), since a shadow moves with its vehicle but is not part of it; and a
 confirmed candidate missed for a frame or two is still reported at its carried box (``coast``),
-bridging single-frame dropouts; boxes are carried by the homography and by their own last
-residual flow (``carry_flow``), so a missed car is reported where it drove to.
+bridging single-frame dropouts; boxes are carried by the homography and by the median of
+their last residual flows (``carry_flow``), so a missed car is reported where it drove to.
 """
 
 from __future__ import annotations
@@ -982,8 +982,8 @@ def update_persistence(
     Earlier boxes are carried through ``h_prev_to_cur`` (None: no motion estimate, they stay
     put) and, with ``carry_flow``, on by the median of their last ``FLOW_MEMORY`` blobs'
     residual flows (a moving vehicle, not the ground under it), and matched to this frame's
-    blobs by centre distance (<= ``match_dist_px``, closest first): centres still match a small fast car whose boxes no
-    longer overlap. A candidate is confirmed once it has ``confirm_hits`` hits in its
+    blobs by centre distance (<= ``match_dist_px``, closest first): centres still match a
+    small fast car whose boxes no longer overlap. A candidate is confirmed once it has ``confirm_hits`` hits in its
     last ``window_frames`` frames and stays confirmed until ``max_misses`` consecutive misses
     drop it. Unmatched blobs start new candidates. Returned: the blobs of confirmed candidates
     and, with ``coast``, the carried boxes of confirmed candidates missed in this frame but
