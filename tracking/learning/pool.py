@@ -223,7 +223,6 @@ class ModelPool:
                 self.lost[t.id] = self._probation.pop(t.id)
         for t in dropped:
             self.models.pop(t.id, None)
-            self._heritage.pop(t.id, None)
         for t in tracks:
             if t.travel_velocity_px_s is not None:
                 self._heritage.pop(t.id, None)
