@@ -30,11 +30,13 @@ SUMMARY_TOPICS = (S.TRACKS, S.MOTION, S.ATTITUDE, S.POSITION, S.MAVLINK_IN, S.MA
 
 def published_tracks(doc: dict) -> list[dict]:
     """A recorded /tracks message's published tracks, by ``tracking.tracker.published``'s rule
-    (records made before ``probation`` was recorded have none on probation)."""
+    (records made before ``probation`` or ``unseen`` was recorded have none on probation or
+    unseen)."""
     from tracking.tracker import PUBLISH_COAST_FRAMES
 
     return [t for t in doc.get("tracks", []) if not t.get("probation", False)
-            and (t["state"] == "confirmed" or (t["state"] == "coasting" and t["misses"] <= PUBLISH_COAST_FRAMES))]
+            and (t["state"] == "confirmed" or (t["state"] == "coasting" and t["misses"] <= PUBLISH_COAST_FRAMES
+                                               and not t.get("unseen", False)))]
 
 
 def published_rows(flight: Flight) -> list[str]:

@@ -81,7 +81,8 @@ JSON_SCHEMAS: dict[str, dict] = {
             "id": _INT, "state": {"type": "string"}, "xywh_px": _BOX, "velocity_px_s": {"type": "array", "items": _NUM},
             "confidence": _NUM, "age_frames": _INT, "hits": _INT, "misses": _INT, "coast_s": _NUM,
             "action": {"type": "string"}, "searched": {"type": "boolean"},
-            "probation": {"type": "boolean", "description": "a scan's restoration no detection has measured yet: not published"}}}}},
+            "probation": {"type": "boolean", "description": "a scan's restoration no detection has measured yet: not published"},
+            "unseen": {"type": "boolean", "description": "searched by its appearance model and not found this frame: a coasting one is not published"}}}}},
         ("frame_index", "t_ns", "tracks")),
     DETECTIONS: _obj("uav_companion.Detections", {**_FRAME, "blobs": _SOA, "detections": _SOA}, ("frame_index", "t_ns")),
     MOTION: _obj("uav_companion.Motion", {
@@ -191,7 +192,7 @@ def tracks_doc(frame_index: int, t_ns: int, tracks: Iterable, **extra: Any) -> d
         {"id": t.id, "state": t.state.value, "xywh_px": list(t.xywh_px), "velocity_px_s": list(t.velocity_px_s),
          "confidence": t.confidence, "age_frames": t.age_frames, "hits": t.hits, "misses": t.misses, "coast_s": t.coast_s,
          "action": getattr(t.action, "value", str(t.action)), "searched": t.searched,
-         "probation": bool(getattr(t, "probation", False))} for t in tracks]}
+         "probation": bool(getattr(t, "probation", False)), "unseen": bool(getattr(t, "unseen", False))} for t in tracks]}
 
 
 def _soa(d) -> dict:

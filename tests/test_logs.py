@@ -343,6 +343,21 @@ def test_a_recorded_scan_restoration_on_probation_is_not_among_the_published() -
     assert [t["id"] for t in published_tracks(doc)] == [1, 2]
 
 
+def test_a_recorded_coasting_track_its_model_missed_is_not_among_the_published() -> None:
+    from logs.review import published_tracks
+    from logs.schemas import tracks_doc
+    from tracking.tracker import Track, TrackState, published
+
+    guessed = Track(1, TrackState.COASTING, (10.0, 10.0, 20.0, 10.0), (0.0, 0.0), 0.8, 10, 10, 2, 0.1)
+    missed = Track(2, TrackState.COASTING, (50.0, 10.0, 20.0, 10.0), (0.0, 0.0), 0.8, 10, 10, 2, 0.1, unseen=True)
+    doc = json.loads(json.dumps(tracks_doc(0, 0, (guessed, missed))))
+    assert [t["unseen"] for t in doc["tracks"]] == [False, True]
+    assert [t["id"] for t in published_tracks(doc)] == [t.id for t in published((guessed, missed))] == [1]
+    for t in doc["tracks"]:  # a record made before the field existed: no track was unseen
+        del t["unseen"]
+    assert [t["id"] for t in published_tracks(doc)] == [1, 2]
+
+
 def test_bad_flight_files_are_one_line_errors(tmp_path: Path) -> None:
     junk = tmp_path / "junk.mcap"
     junk.write_bytes(b"not an mcap file")

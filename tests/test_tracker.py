@@ -11,7 +11,7 @@ import pytest
 from tracking.association import TrackAction
 from tracking.geometry import iou_matrix, shift_to_contain
 from tracking.track_config import AssociationConfig, TrackerConfig
-from tracking.tracker import Track, Tracker, TrackState, next_state
+from tracking.tracker import MISSING, Track, Tracker, TrackState, next_state, published
 from tracking.types import Detections
 
 SIZE = (640, 480)
@@ -255,6 +255,34 @@ def test_search_seam_feeds_coasting_tracks() -> None:
     out = trk.update(dets(), None, DT, SIZE, search=search)
     assert [c.id for c in calls] == [1, 2] and calls[0].action is TrackAction.COAST
     assert [(t.state, t.searched, t.misses) for t in out] == [(C, True, 0), (K, False, 1)]
+
+
+def test_a_coasting_track_its_model_looked_for_and_missed_is_not_published() -> None:
+    """Car 1's model searched and did not find it (MISSING: under a tree); car 2 has no model to
+    look with (None). Both coast, only car 2's prediction is shown; found again, car 1 is."""
+    answer: dict[int, object] = {1: MISSING, 2: None}
+    trk = Tracker(TrackerConfig())
+    for _ in range(3):
+        trk.update(dets((100, 100, 20, 20), (300, 300, 20, 20)), None, DT, SIZE, search=lambda t: answer[t.id])
+    out = trk.update(dets(), None, DT, SIZE, search=lambda t: answer[t.id])
+    assert [(t.id, t.state, t.unseen) for t in out] == [(1, K, True), (2, K, False)]
+    assert [t.id for t in published(out)] == [2]
+    answer[1] = (101.0, 100.0, 20.0, 20.0)
+    out = trk.update(dets(), None, DT, SIZE, search=lambda t: answer[t.id])
+    assert [(t.id, t.state, t.unseen, t.searched) for t in out] == [(1, C, False, True), (2, K, False, False)]
+    assert [t.id for t in published(out)] == [1, 2]
+
+
+def test_a_search_refused_as_another_tracks_vehicle_leaves_the_track_unseen() -> None:
+    """Car 1's search finds car 2 where car 2's track is predicted: refused, car 1 was looked for
+    and not found, so its coasting prediction is not shown."""
+    trk = Tracker(TrackerConfig(search_exclusive_iou=0.3))
+    search = lambda t: (130.0, 100.0, 20.0, 20.0) if t.id == 1 else None  # noqa: E731
+    for _ in range(3):
+        trk.update(dets((100, 100, 20, 20), (130, 100, 20, 20)), None, DT, SIZE, search=search)
+    out = trk.update(dets(), None, DT, SIZE, search=search)
+    assert [(t.id, t.state, t.unseen) for t in out] == [(1, K, True), (2, K, False)]
+    assert [t.id for t in published(out)] == [2]
 
 
 @pytest.mark.parametrize("exclusive", [0.3, None])

@@ -27,7 +27,7 @@ from tracking.kalman import BoxFilter
 from tracking.track_config import TrackerConfig
 from tracking.types import Detections
 
-__all__ = ["TrackState", "Track", "SearchFn", "ClaimFn", "next_state", "Tracker", "PUBLISH_COAST_FRAMES", "published"]
+__all__ = ["TrackState", "Track", "SearchFn", "MISSING", "Missing", "ClaimFn", "next_state", "Tracker", "PUBLISH_COAST_FRAMES", "published"]
 
 
 class TrackState(str, Enum):
@@ -69,10 +69,23 @@ class Track:
     # Restored under a lost target's ID by a full-frame scan, and not measured by a motion
     # detection since (TrackerConfig.restore_probation_s): a candidate, not yet shown.
     probation: bool = False
+    # Not measured this frame, and the search looked for it with the target's appearance model
+    # and did not find it (or found another track's vehicle): the prediction is a guess the
+    # model rejects, so it is not shown (``published``).
+    unseen: bool = False
 
 
-# Given a predicted track the association did not correct, return a measured xywh_px box or None.
-SearchFn = Callable[[Track], np.ndarray | tuple[float, float, float, float] | None]
+class Missing:
+    """A search's answer: looked for the target (with its appearance model) and not found."""
+
+    def __repr__(self) -> str:
+        return "MISSING"
+
+
+MISSING = Missing()
+# Given a predicted track the association did not correct, return a measured xywh_px box, None
+# (nothing to look with: no model of the target) or MISSING (looked, not found).
+SearchFn = Callable[[Track], "np.ndarray | tuple[float, float, float, float] | Missing | None"]
 # Given an unclaimed detection about to be born (its xywh_px box, and its own motion over the
 # ground in px/frame, ``Detections.flow_px``, None or NaN where unknown), return the ID of a
 # lost target it is (to be restored under that ID, confirmed) or None for a new ID. The third
@@ -123,13 +136,14 @@ class _Entry:
     restored: bool = False  # a lost target's ID: its share waits for the whole window
     travel_v: np.ndarray | None = None  # px/s, this image's coordinates
     travel_n: int = 0  # samples in travel_v
+    unseen: bool = False  # searched this frame, not found
 
     def view(self, window: int) -> Track:
         travel = None if self.travel_v is None else (float(self.travel_v[0]), float(self.travel_v[1]))
         return Track(self.id, self.state, tuple(float(v) for v in self.filt.xywh_px),
                      tuple(float(v) for v in self.filt.velocity_px_s), sum(self.recent) / window,
                      self.age, self.hits, self.misses, self.coast_s, self.action, self.searched, self.measured,
-                     travel, self.probation)
+                     travel, self.probation, self.unseen)
 
 
 def _inside(xywh_px: np.ndarray, image_size: tuple[int, int]) -> bool:
@@ -236,7 +250,7 @@ class Tracker:
 
         live, removed, dropped = [], [], []
         for i, (e, act, j) in enumerate(zip(self._entries, assoc.track_action, assoc.track_det)):
-            e.action, e.searched = TrackAction(act), False
+            e.action, e.searched, e.unseen = TrackAction(act), False, False
             box = det[j] if e.action in _MEASURING else None
             if box is not None and e.travel_v is not None and moves_against(
                     det_flow[j], e.travel_v * float(dt_s), cfg.max_heading_deg, cfg.heading_min_speed_px):
@@ -249,6 +263,8 @@ class Tracker:
                 box, e.filt.xywh_px, cfg.association.resize_max_area_ratio)))
             if (box is None or part) and search is not None and e.state is not TrackState.TENTATIVE:
                 found = search(e.view(win))
+                looked = found is MISSING
+                found = None if looked else found
                 if found is not None and cfg.search_exclusive_iou is not None and len(boxes) > 1:
                     # Where another confirmed track is predicted, the find is that track's
                     # vehicle (a look-alike passing close); taken, the two would be duplicates
@@ -256,9 +272,10 @@ class Tracker:
                     others = boxes[(np.arange(len(boxes)) != i) & ~tentative]
                     if len(others) and iou_matrix(np.asarray(found, float).reshape(1, 4), others).max() >= (
                             cfg.search_exclusive_iou):
-                        found = None
+                        found, looked = None, True
                 if found is not None:
                     box, e.searched = np.asarray(found, float).reshape(4), True
+                e.unseen = looked and box is None
             # A motion detection's corners move with the vehicle whatever part of it the blob
             # holds: their flow measures the velocity (a search's box has none).
             v_meas = det_flow[j] / dt_s if box is not None and not e.searched and dt_s > 0 else None
@@ -362,15 +379,31 @@ Measured on egtest01: with 5 frames the target is "lost" at its first 6-frame de
 
 
 def published(tracks: tuple[Track, ...], max_coast_frames: int = PUBLISH_COAST_FRAMES) -> list[Track]:
-    """The tracks shown to the outside (``--tracks-out``, MAVLink, the record): confirmed ones,
-    and coasting ones for at most ``max_coast_frames`` frames; not a scan's restoration until a
-    motion detection has measured it (``Track.probation``). The full-frame scan offers chance
-    look-alikes on static texture, which the probation ends after a second; shown meanwhile,
-    each was a second of a false target (full system, bench.track's clips, seeds 0-3: MOTA
-    summed over the 20 runs 8.29 -> 8.77, IDF1 11.45 -> 11.60, none worse; out-of-view's
-    re-captures as before, the true ones shown from the detection that confirms them)."""
+    """The tracks shown to the outside (``--tracks-out``, the record's published rows): confirmed
+    ones, and coasting ones for at most ``max_coast_frames`` frames unless their appearance
+    model looked for them this frame and did not find them (``Track.unseen``); not a scan's
+    restoration until a motion detection has measured it (``Track.probation``).
+
+    A scan's restoration: the full-frame scan offers chance look-alikes on static texture, which
+    the probation ends after a second; shown meanwhile, each was a second of a false target
+    (full system, bench.track's clips, seeds 0-3: MOTA summed over the 20 runs 8.29 -> 8.77,
+    IDF1 11.45 -> 11.60, none worse; out-of-view's re-captures as before, the true ones shown
+    from the detection that confirms them).
+
+    Unseen: the prediction of a car that went under a tree or behind a truck, which the
+    cascade and median flow both failed to find, is a guess the model rejects; of the coasting
+    boxes shown before this rule (full system, the same 20 runs), 15% had IoU >= 0.5 with a
+    vehicle and a third under 0.1 with every one. Hidden: MOTA summed 9.74 -> 10.05 (occlusion
+    0.17 -> 0.22 mean of 4 seeds, busy 0.11 -> 0.13), IDF1 12.38 -> 12.44, no run worse by
+    more than 0.003; egtest01 unchanged (recall 1.00); truck4's full system "drifts" (a frame without
+    the target's box) at frame 207 instead of 217 (recall 0.15 -> 0.11). Without a model
+    (the MTD configuration, or a target too small for one) coasting boxes are shown as before:
+    the paper's recall counts the first frame without a box as drift. The MAVLink camera
+    (``companion.app``) still reports a coasting target, as COASTING.
+    """
     return [
         t for t in tracks
         if not t.probation
-        and (t.state is TrackState.CONFIRMED or (t.state is TrackState.COASTING and t.misses <= max_coast_frames))
+        and (t.state is TrackState.CONFIRMED
+             or (t.state is TrackState.COASTING and t.misses <= max_coast_frames and not t.unseen))
     ]

@@ -6,7 +6,7 @@ from tracking.learning.cascade import TargetModel
 from tracking.learning.config import FlowConfig, LearningConfig, NNConfig
 from tracking.learning.flow import median_flow
 from tracking.learning.search import locate, recapture, search_fn
-from tracking.tracker import Track, TrackState
+from tracking.tracker import MISSING, Track, TrackState
 
 from .scenes import box, car, ground, paste
 
@@ -57,14 +57,16 @@ def scene():
     return bg, tgt, model
 
 
-def test_search_fn_returns_the_cascade_box_and_none_without_a_model(scene):
+def test_search_fn_returns_the_cascade_box_missing_when_not_found_and_none_without_a_model(scene):
     bg, tgt, model = scene
     prev, cur = paste(bg, (tgt, (100, 100))), paste(bg, (tgt, (108, 104)))
     search = search_fn({7: model}, cur, prev)
     found = search(track(7, box(tgt, (105, 102))))
-    assert found is not None and np.abs(np.asarray(found) - box(tgt, (108, 104))).max() < 3
+    assert found is not None and found is not MISSING and np.abs(np.asarray(found) - box(tgt, (108, 104))).max() < 3
     np.testing.assert_array_equal(model.last_xywh_px, found)
-    assert search(track(8, box(tgt, (105, 102)))) is None
+    assert search(track(8, box(tgt, (105, 102)))) is None  # nothing to look with
+    # The car gone (under a tree): the model looked where it was and did not find it.
+    assert search_fn({7: model}, bg, cur)(track(7, box(tgt, (108, 104)))) is MISSING
 
 
 def test_flow_takes_over_when_the_cascade_finds_nothing(scene):

@@ -11,7 +11,7 @@ import numpy as np
 from tracking.geometry import iou_matrix
 from tracking.learning.config import LearningConfig, ReacquireConfig
 from tracking.learning.pool import ModelPool
-from tracking.tracker import Track, TrackAction, TrackState
+from tracking.tracker import MISSING, Track, TrackAction, TrackState
 
 from .scenes import box, car, ground, lookalike, paste
 
@@ -339,7 +339,7 @@ def test_a_track_moved_without_a_lesson_searches_by_flow_only_near_its_predictio
         t = dataclasses.replace(_track(1, box(the_car, at)), action=action)
         pool.update(prev, (t,), (), 40_000_000)
         found = pool.search(cur, prev)(dataclasses.replace(_track(1, far), state=TrackState.COASTING))
-        assert (found is not None) == found_it, action
+        assert (found is not MISSING) == found_it, action  # MISSING: looked with the model, not found
         if found_it:
             assert np.abs(np.asarray(found) - box(the_car, then)).max() < 1.0
 

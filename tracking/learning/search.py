@@ -3,7 +3,8 @@
 ``search_fn(models, grey, prev_grey)`` builds the callable the tracker hands every confirmed
 track the association did not correct: the cascade near the Kalman prediction (at the size
 the model last learnt, so searches cannot walk the box size away), else median
-flow from the model's last box (vetted by NN similarity), else None. It records the outcome
+flow from the model's last box (vetted by NN similarity), else ``MISSING`` (looked, not
+found: the tracker does not publish the coasting prediction then). It records the outcome
 as the model's ``last_xywh_px`` (the prediction when nothing was found), which is where next
 frame's median flow starts. It never learns: only association "Object" decisions do.
 """
@@ -19,7 +20,7 @@ from tracking.learning.cascade import TargetModel
 from tracking.learning.flow import median_flow
 from tracking.learning.nn import parzen_weight
 from tracking.learning.patches import PreparedFrame, prepare
-from tracking.tracker import SearchFn, Track
+from tracking.tracker import MISSING, Missing, SearchFn, Track
 
 __all__ = ["search_fn", "locate", "recapture"]
 
@@ -55,14 +56,16 @@ def locate(model: TargetModel, grey: np.ndarray, prev_grey: np.ndarray | None,
 
 def search_fn(models: Mapping[int, TargetModel], grey: np.ndarray, prev_grey: np.ndarray | None = None,
               stale: AbstractSet[int] = frozenset()) -> SearchFn:
-    """A ``SearchFn`` for this frame: tracks without a model get None; ``stale``: the IDs whose
-    model's last box is not where the target was seen last frame (see :func:`locate`)."""
+    """A ``SearchFn`` for this frame: tracks without a model get None, tracks whose model finds
+    nothing MISSING; ``stale``: the IDs whose model's last box is not where the target was seen
+    last frame (see :func:`locate`)."""
 
-    def search(track: Track) -> np.ndarray | None:
+    def search(track: Track) -> np.ndarray | Missing | None:
         model = models.get(track.id)
         if model is None:
             return None
-        return locate(model, grey, prev_grey, np.asarray(track.xywh_px, float), track.id in stale)[0]
+        box = locate(model, grey, prev_grey, np.asarray(track.xywh_px, float), track.id in stale)[0]
+        return MISSING if box is None else box
 
     return search
 
