@@ -395,8 +395,10 @@ def published(tracks: tuple[Track, ...], max_coast_frames: int = PUBLISH_COAST_F
     boxes shown before this rule (full system, the same 20 runs), 15% had IoU >= 0.5 with a
     vehicle and a third under 0.1 with every one. Hidden: MOTA summed 9.74 -> 10.05 (occlusion
     0.17 -> 0.22 mean of 4 seeds, busy 0.11 -> 0.13), IDF1 12.38 -> 12.44, no run worse by
-    more than 0.003; egtest01 unchanged (recall 1.00); truck4's full system "drifts" (a frame without
-    the target's box) at frame 207 instead of 217 (recall 0.15 -> 0.11). Without a model
+    more than 0.003; egtest01 unchanged (recall 1.00). The paper's single-target recall ends at
+    the first frame without the target's box, and pays (bench.pntrack, full system): busy
+    vehicle 1 1.00 -> 0.37 (its first unseen coasting frame), truck4 0.15 -> 0.11 (0-based
+    frame 207 instead of 217), orbit vehicle 3 0.31 -> 0.30. Without a model
     (the MTD configuration, or a target too small for one) coasting boxes are shown as before:
     the paper's recall counts the first frame without a box as drift. The MAVLink camera
     (``companion.app``) still reports a coasting target, as COASTING.
