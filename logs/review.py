@@ -32,11 +32,10 @@ def published_tracks(doc: dict) -> list[dict]:
     """A recorded /tracks message's published tracks, by ``tracking.tracker.published``'s rule
     (records made before ``probation`` or ``unseen`` was recorded have none on probation or
     unseen)."""
-    from tracking.tracker import PUBLISH_COAST_FRAMES
+    from tracking.tracker import TrackState, shown
 
-    return [t for t in doc.get("tracks", []) if not t.get("probation", False)
-            and (t["state"] == "confirmed" or (t["state"] == "coasting" and t["misses"] <= PUBLISH_COAST_FRAMES
-                                               and not t.get("unseen", False)))]
+    return [t for t in doc.get("tracks", [])
+            if shown(TrackState(t["state"]), t["misses"], t.get("probation", False), t.get("unseen", False))]
 
 
 def published_rows(flight: Flight) -> list[str]:

@@ -27,7 +27,8 @@ from tracking.kalman import BoxFilter
 from tracking.track_config import TrackerConfig
 from tracking.types import Detections
 
-__all__ = ["TrackState", "Track", "SearchFn", "MISSING", "Missing", "ClaimFn", "next_state", "Tracker", "PUBLISH_COAST_FRAMES", "published"]
+__all__ = ["TrackState", "Track", "SearchFn", "MISSING", "Missing", "ClaimFn", "next_state", "Tracker", "PUBLISH_COAST_FRAMES", "published",
+           "shown"]
 
 
 class TrackState(str, Enum):
@@ -403,9 +404,11 @@ def published(tracks: tuple[Track, ...], max_coast_frames: int = PUBLISH_COAST_F
     the paper's recall counts the first frame without a box as drift. The MAVLink camera
     (``companion.app``) still reports a coasting target, as COASTING.
     """
-    return [
-        t for t in tracks
-        if not t.probation
-        and (t.state is TrackState.CONFIRMED
-             or (t.state is TrackState.COASTING and t.misses <= max_coast_frames and not t.unseen))
-    ]
+    return [t for t in tracks if shown(t.state, t.misses, t.probation, t.unseen, max_coast_frames)]
+
+
+def shown(state: TrackState, misses: int, probation: bool = False, unseen: bool = False,
+          max_coast_frames: int = PUBLISH_COAST_FRAMES) -> bool:
+    """:func:`published`'s rule for one track's fields (also what a recorded track is judged by)."""
+    return not probation and (state is TrackState.CONFIRMED or (
+        state is TrackState.COASTING and misses <= max_coast_frames and not unseen))
