@@ -60,7 +60,7 @@ from bench.datasets import (
     require_uav123,
     require_vivid,
 )
-from bench.report import BENCHMARKS_MD, provenance, write_section
+from bench.report import BENCHMARKS_MD, provenance, reference_ms, write_section
 from tracking.config import MotionConfig
 from tracking.geometry import apply_homography, iou_matrix, overlap_ratios
 from tracking.motion import HomographyPrior
@@ -770,8 +770,10 @@ def _cause_tables(sims: Sequence[SimResult]) -> list[str]:
     ]
 
 
-def render_markdown(sims: Sequence[SimResult], reals: Sequence[RealResult], skipped: Sequence[str], command: str) -> str:
-    """The ``bench.detect`` section of docs/benchmarks.md."""
+def render_markdown(sims: Sequence[SimResult], reals: Sequence[RealResult], skipped: Sequence[str], command: str,
+                    reference: Sequence[float] = ()) -> str:
+    """The ``bench.detect`` section of docs/benchmarks.md; ``reference`` is
+    :func:`bench.report.reference_ms` measured before and after the runs."""
     out = [
         "## Moving-target detection (`bench.detect`)",
         "",
@@ -795,7 +797,10 @@ def render_markdown(sims: Sequence[SimResult], reals: Sequence[RealResult], skip
         "- **ms/frame**: median / 95th percentile of the pipeline thread's CPU time",
         "  (`time.thread_time`, `cv2.setNumThreads(1)`) in motion compensation, detection (clustering,",
         "  box refinement, persistency) and their sum (vision-only run); rendering, decoding and any",
-        "  later stage (tracking) excluded. CPU time keeps other load on the machine out of the figure.",
+        "  later stage (tracking) excluded. CPU time keeps other load on the machine out of the figure,",
+        "  not the host's state: *machine reference* (`bench.report.reference_ms`, a fixed FAST + LK +",
+        f"  LMedS workload at 640x480) was {', then '.join(f'{v:.1f} ms' for v in reference) or 'not measured'}"
+        " before and after the runs; compare ms across runs only in proportion to it.",
         f"- **Coverage** (real sequences): share of frames from frame {REAL_SKIP_FRAMES} on where a detection has",
         "  IoU >= 0.3 with the annotated target. *Other detections* are the rest per frame: both",
         "  sequences have unannotated moving vehicles, so these are not all false positives.",
@@ -905,6 +910,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     cv2.setNumThreads(1)
     progress = _progress_factory(sys.stderr)
+    reference = [reference_ms()]
     sims = [run_scenario(n, args.seed, args.frames, progress) for n in names]
     reals: list[RealResult] = []
     skipped: list[str] = []
@@ -919,11 +925,12 @@ def main(argv: Sequence[str] | None = None) -> int:
             except DatasetError as e:
                 print(f"bench.detect: {e}", file=sys.stderr)
                 return 2
+    reference.append(reference_ms())
     command = "python -m bench.detect" + ("" if not argv else " " + shlex.join(argv))
     if args.json:
         obj = {r.name: r.as_dict() for r in [*sims, *reals]}
         print(json.dumps(obj, indent=2, allow_nan=False))
-    md = render_markdown(sims, reals, skipped, command)
+    md = render_markdown(sims, reals, skipped, command, reference)
     if not args.json:
         print(md)
     if args.frames is None:

@@ -34,7 +34,7 @@ import cv2
 import numpy as np
 
 from bench.datasets import data_root
-from bench.report import BENCHMARKS_MD, provenance, sequence_arguments, write_section
+from bench.report import BENCHMARKS_MD, provenance, reference_ms, sequence_arguments, write_section
 from bench.track import (RunOutput, SimClip, _fmt, _real_sequences, parse_seeds, render_scenario, run_clip, run_source,
                          score_peers, summarise_seeds)
 from tracking.evaluation import mot_metrics, recapture_events, score_auto_initialised
@@ -229,6 +229,14 @@ def _cell(s: dict | None, key: str, spec: str) -> str:
     return _fmt(s.get(key), spec)
 
 
+_SPEED_EXTRAS = ("peers_fps", "reference_ms")
+
+
+def _speed_clips(result: dict) -> dict[str, dict]:
+    """The speed clips' rows of ``result["speed"]``, without the peers' fps and the machine reference."""
+    return {k: v for k, v in result.get("speed", {}).items() if k not in _SPEED_EXTRAS}
+
+
 def tables(result: dict) -> dict[str, list[str]]:
     """Markdown tables (lists of lines) from the result object; what the docs and stdout show."""
     singles = {name: e["single"] for name, e in result.items() if name != "speed" and "single" in e}
@@ -292,12 +300,14 @@ def tables(result: dict) -> dict[str, list[str]]:
     if speed:
         lines = ["| clip | frames | mean live tracks | motion ms | detect ms | track ms | learn ms | total ms (median / p95) | "
                  "fps (median / mean frame) | total ms of each run |", "|---|---|---|---|---|---|---|---|---|---|"]
-        for label, r in speed.items():
-            if label == "peers_fps":
-                continue
+        for label, r in _speed_clips(result).items():
             lines.append(f"| {label} | {r['frames']} | {r['mean_live_tracks']:.1f} | {r['motion_ms']:.1f} | {r['detect_ms']:.1f} | {r['track_ms']:.1f} | "
                          f"{r['learn_ms']:.1f} | {r['total_ms']:.1f} / {r['total_ms_p95']:.1f} | {r['fps']:.0f} / {r['fps_mean']:.0f} | "
                          f"{', '.join(f'{v:.1f}' for v in r.get('total_ms_runs', ()))} |")
+        ref = result["speed"].get("reference_ms", ())
+        lines += ["", "*Machine reference* (`bench.report.reference_ms`, a fixed FAST + LK + LMedS workload at 640x480, "
+                  f"one thread): {', then '.join(f'{v:.1f} ms' for v in ref) or 'not measured'} before and after the clips; "
+                  "compare fps across runs only in proportion to it."]
         out["speed"] = lines
         pf = speed.get("peers_fps", {})
         if pf:
@@ -333,7 +343,7 @@ def targets(result: dict) -> list[str]:
             also = "" if not per_seed else "; seeds " + ", ".join(f"{k}: {v}" for k, v in per_seed.items())
             say(f"{name}: zero ID switches among look-alikes (full)", lk["id_switches"] == 0 and not any((per_seed or {}).values()),
                 f"{lk['id_switches']} at IoU 0.5, {lk['id_switches_iou03']} at IoU 0.3{also}")
-    speed = {k: v for k, v in result.get("speed", {}).items() if k != "peers_fps"}
+    speed = _speed_clips(result)
     if speed:
         worst = min(speed.values(), key=lambda r: r["fps"])
         say(">= 30 fps at 640x480 on one thread with up to 10 targets (median frame)", worst["fps"] >= 30,
@@ -392,12 +402,13 @@ def main(argv: list[str] | None = None) -> int:
                         single.update(peer_job.result())
                 result[seq["name"]] = {"frames": len(gt), "single": single}
         if not args.no_speed:
-            speed: dict[str, dict] = {}
+            speed: dict = {"reference_ms": [reference_ms()]}
             for label, name, n_vehicles, n_frames in SPEED_CLIPS:
                 sc = build(name, seed=seeds[0], n_frames=min(n_frames, args.frames or n_frames))
                 sc = dataclasses.replace(sc, vehicles=sc.vehicles[:n_vehicles])
                 clip = render_scenario(sc, Path(tmp), "bench.pntrack render")
                 speed[f"{label} ({name}, {n_vehicles} vehicle{'s' if n_vehicles > 1 else ''})"] = speed_row(clip, repeats=args.speed_runs)
+            speed["reference_ms"].append(reference_ms())
             fps = {}
             for pname in _PEER_COLS:
                 vals = [e["single"][pname]["fps"] for n, e in result.items() if n != "truck4" and pname in e.get("single", {})
@@ -473,10 +484,11 @@ def _write_docs(result: dict, t: dict[str, list[str]], argv: list[str] | None) -
             "**Speed** of the full pipeline at 640x480, one thread (`cv2.setNumThreads(1)`), per-stage CPU time of the "
             "pipeline thread (`StepResult.timings_ms` with `time.thread_time` as the pipeline clock; rendering excluded), "
             "median over the clip's frames after the first, then the median over the clip's runs (each clip runs "
-            f"{max(r.get('runs', 1) for k, r in result['speed'].items() if k != 'peers_fps')} times in a row; the last column shows each run's median). The busy grid shows about three spurious tracks besides its "
+            f"{max(r.get('runs', 1) for r in _speed_clips(result).values())} times in a row; the last column shows each run's median). The busy grid shows about three spurious tracks besides its "
             "vehicles, so the clips keep fewer vehicles than the tracks they give; *mean live tracks* is what was measured. "
             "The speed clips run last, after the peers; other work on the machine at the same time slows them: thread "
-            "CPU time keeps the waiting out, not cache and frequency effects.", "", *t["speed"], "",
+            "CPU time keeps the waiting out, not cache and frequency effects, nor the host's state: see the *machine "
+            "reference* under the table.", "", *t["speed"], "",
         ]
         if "peers_fps" in t:
             md += ["OpenCV peers' speed in the same run (their own calls only; one tracker instance per target, "

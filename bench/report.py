@@ -13,7 +13,7 @@ import platform
 import subprocess
 from pathlib import Path
 
-__all__ = ["BENCHMARKS_MD", "HEADER", "write_section", "provenance"]
+__all__ = ["BENCHMARKS_MD", "HEADER", "write_section", "provenance", "reference_ms"]
 
 BENCHMARKS_MD = Path(__file__).resolve().parent.parent / "docs" / "benchmarks.md"
 """The project's benchmark page (docs/benchmarks.md)."""
@@ -111,3 +111,40 @@ def sequence_arguments(parser, *, peers: bool = False) -> None:
     if peers:
         parser.add_argument("--no-peers", action="store_true", help="skip OpenCV's trackers")
     parser.add_argument("--data", type=_Path, default=None, help="data root (default: $UAV_COMPANION_DATA or ../shared/data)")
+
+
+def reference_ms(repeats: int = 15, seed: int = 0) -> float:
+    """CPU ms of a fixed workload shaped like the motion stage (FAST corners, pyramidal LK,
+    an LMedS homography on a seeded 640x480 texture and its shifted copy), one OpenCV thread,
+    median over ``repeats``.
+
+    Why: the same code on the same named machine measured 74 fps one morning and 42 fps three
+    hours later (a shared host: its frequency and neighbours change, and thread CPU time does
+    not keep them out). Printed beside a speed table, it tells a slower commit from a slower
+    machine: compare speed figures of two runs only in proportion to their reference."""
+    import time
+
+    import cv2
+    import numpy as np
+
+    if repeats < 1:
+        raise ValueError(f"reference_ms: repeats must be >= 1, got {repeats}")
+    rng = np.random.default_rng(seed)
+    base = cv2.GaussianBlur(rng.integers(0, 256, (520, 680), dtype=np.uint8), (0, 0), 2.0)
+    a, b = base[20:500, 20:660].copy(), base[23:503, 18:658].copy()
+    threads = cv2.getNumThreads()
+    cv2.setNumThreads(1)
+    try:
+        times = []
+        for k in range(repeats + 1):  # the first run warms caches and is dropped
+            t0 = time.thread_time()
+            pts = cv2.KeyPoint_convert(cv2.FastFeatureDetector_create(10, True).detect(a))[:1000]
+            p1, st, _ = cv2.calcOpticalFlowPyrLK(a, b, pts.reshape(-1, 1, 2), None, winSize=(9, 9), maxLevel=3)
+            ok = st.ravel() == 1
+            cv2.findHomography(pts[ok], p1.reshape(-1, 2)[ok], cv2.LMEDS)
+            if k:
+                times.append((time.thread_time() - t0) * 1e3)
+    finally:
+        cv2.setNumThreads(threads)
+    return float(np.median(times))
+

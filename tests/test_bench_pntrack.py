@@ -133,12 +133,15 @@ def test_speed_rows_are_medians_over_repeated_runs(capsys) -> None:
     capsys.readouterr()
     assert main([*args, "--speed-runs", "3"]) == 0
     speed = json.loads(capsys.readouterr().out)["speed"]
+    reference = speed.pop("reference_ms")  # the machine's state before and after the clips
+    assert len(reference) == 2 and all(v > 0 for v in reference)
     assert len(speed) == 3
     for row in speed.values():
         assert row["runs"] == 3 and len(row["total_ms_runs"]) == 3 and row["frames"] == 8
         assert row["total_ms"] == pytest.approx(float(np.median(row["total_ms_runs"])))
         assert row["fps"] == pytest.approx(1e3 / row["total_ms"])
-    lines = tables({"speed": speed})["speed"]
-    assert len(lines) == 2 + 3
+    lines = tables({"speed": {**speed, "reference_ms": reference}})["speed"]
+    assert len(lines) == 2 + 3 + 2
+    assert lines[-1].startswith("*Machine reference*") and f"{reference[0]:.1f} ms, then {reference[1]:.1f} ms" in lines[-1]
     runs = next(iter(speed.values()))["total_ms_runs"]
     assert lines[2].split("|")[-2].strip() == ", ".join(f"{v:.1f}" for v in runs)

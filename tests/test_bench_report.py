@@ -8,7 +8,7 @@ import pytest
 
 import subprocess
 
-from bench.report import HEADER, _git_commit, provenance, write_section
+from bench.report import HEADER, _git_commit, provenance, reference_ms, write_section
 
 
 def test_sections_are_created_replaced_and_kept_apart(tmp_path: Path) -> None:
@@ -59,3 +59,9 @@ def test_the_commit_is_marked_dirty_by_code_changes_not_by_the_benchmark_page(tm
     assert _git_commit(tmp_path) == head
     (tmp_path / "code.py").write_text("x = 2\n")
     assert _git_commit(tmp_path) == f"{head} (with uncommitted changes)"
+
+
+def test_reference_workload_rejects_no_repeats() -> None:
+    """The machine reference is a median over runs: zero runs has none to give."""
+    with pytest.raises(ValueError, match="repeats"):
+        reference_ms(repeats=0)
