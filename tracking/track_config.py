@@ -82,7 +82,12 @@ class KalmanConfig:
     noise_period_s: float = 1.0 / 30.0
     # Weight of a measured box size in the exponential smoothing of w, h: higher follows real
     # size changes faster, lower rides out DBSCAN boxes that change with the corners found.
-    size_alpha: float = 0.3
+    # Those boxes jitter by 1-2 px per edge on a 19x11 px car (most published false positives
+    # are such misfits on a real vehicle), while a car's size in the image changes slowly.
+    # bench.track's clips, seeds 0-3 (20 runs), 0.3 -> 0.15 -> 0.1: full system MOTA summed
+    # 10.05 -> 10.31 -> 10.36, IDF1 12.44 -> 12.57 -> 12.45, look-alike ID switches 219 -> 189
+    # -> 191; MTD (0.3 -> 0.15) MOTA 9.07 -> 9.35, IDF1 9.22 -> 9.32, switches 269 -> 230.
+    size_alpha: float = 0.15
     # Variance ((px/frame)^2 per period) of a detection's mean residual flow taken as a measure
     # of the target's velocity beside its centroid: a blob's centroid moves with the part of the
     # vehicle seen (entering an occluder, fragments, a merged neighbour), its corners' flow with
