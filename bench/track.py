@@ -330,7 +330,7 @@ def main(argv: list[str] | None = None) -> int:
             "",
             provenance(cmd),
             "",
-            "Simulated scenarios: the published tracks (what `--tracks-out` writes: confirmed, or coasting for at most 25 frames unless the appearance model looked and missed) against every visible vehicle, "
+            "Simulated scenarios: the published tracks (what `--tracks-out` writes: confirmed, or coasting for at most 25 frames until the appearance model has looked and missed in more than 3 frames in a row) against every visible vehicle, "
             "telemetry prior on. CLEAR-MOT at the standard IoU >= 0.5, and at IoU >= 0.3 (the detection criterion) beside it: "
             "boxes grown from a blob's corners often cover a 20x12 px car with IoU 0.3-0.5, which the standard threshold counts as "
             "a miss plus a false positive. ms/frame is the pipeline thread's CPU time (motion, detection, tracking)."

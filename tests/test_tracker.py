@@ -78,11 +78,11 @@ def test_leaving_the_view_removes_before_the_timeout() -> None:
     assert trk.removed[0].state is R
 
 
-def _leaving_right(seed: int) -> tuple[Tracker, list[Track]]:
+def _leaving_right(seed: int, config: TrackerConfig | None = None) -> tuple[Tracker, list[Track]]:
     """A 20x10 box at 3 px/frame (90 px/s) to the right, detected with +-1.5 px jitter and
     clipped by the image's right border as it leaves; the tracks of every frame."""
     rng = np.random.default_rng(seed)
-    trk, seen = Tracker(), []
+    trk, seen = Tracker(config), []
     for k in range(80):
         x0, y0 = 400.0 + 3.0 * k + rng.uniform(-1.5, 1.5), 200.0 + rng.uniform(-1.5, 1.5)
         x1 = min(x0 + 20.0, SIZE[0])
@@ -94,15 +94,20 @@ def _leaving_right(seed: int) -> tuple[Tracker, list[Track]]:
 def test_travel_velocity_averages_the_jitter_and_ignores_the_clipped_boxes() -> None:
     truth = np.array([90.0, 0.0])
     for seed in range(3):
-        trk, seen = _leaving_right(seed)
-        inside = [t for t in seen if t.state is C and t.xywh_px[0] + t.xywh_px[2] < SIZE[0] - 1 and t.age_frames > 20]
-        kf_err = [np.linalg.norm(np.subtract(t.velocity_px_s, truth)) for t in inside]
-        travel_err = [np.linalg.norm(np.subtract(t.travel_velocity_px_s, truth)) for t in inside]
-        assert np.mean(travel_err) < 0.5 * np.mean(kf_err), (np.mean(travel_err), np.mean(kf_err))
-        # Clipped at the border the measured centroid slows; the travel velocity does not.
-        last = seen[-1] if not trk.removed else trk.removed[0]
-        assert last.velocity_px_s[0] < 0.8 * truth[0]
-        assert np.linalg.norm(np.subtract(last.travel_velocity_px_s, truth)) < 12.0
+        last_v = {}
+        for contain in (False, True):
+            trk, seen = _leaving_right(seed, TrackerConfig(contain_resize=contain))
+            inside = [t for t in seen if t.state is C and t.xywh_px[0] + t.xywh_px[2] < SIZE[0] - 1 and t.age_frames > 20]
+            kf_err = [np.linalg.norm(np.subtract(t.velocity_px_s, truth)) for t in inside]
+            travel_err = [np.linalg.norm(np.subtract(t.travel_velocity_px_s, truth)) for t in inside]
+            assert np.mean(travel_err) < 0.5 * np.mean(kf_err), (np.mean(travel_err), np.mean(kf_err))
+            last = seen[-1] if not trk.removed else trk.removed[0]
+            assert np.linalg.norm(np.subtract(last.travel_velocity_px_s, truth)) < 12.0
+            last_v[contain] = last.velocity_px_s[0]
+        # Clipped at the border, a blob's centroid slows and so does a filter corrected to it;
+        # the travel velocity does not. A resize that only holds the clipped blob slows less.
+        assert last_v[False] < 0.8 * truth[0]
+        assert abs(last_v[True] - truth[0]) < abs(last_v[False] - truth[0])
 
 
 def test_travel_velocity_is_carried_into_the_new_image() -> None:
@@ -224,6 +229,33 @@ def test_a_fragment_with_no_search_moves_the_track_only_as_far_as_it_must(contai
 
 
 @pytest.mark.parametrize("contain", [True, False])
+@pytest.mark.parametrize("blob, centre_x_meas", [
+    ((100, 98, 60, 24), 121.5),  # the car and its shadow to the right (a lone Merge)
+    ((128, 103, 10, 14), 120.25),  # only the car's right end (a lone Split)
+])
+def test_a_resize_moves_the_box_only_as_far_as_its_new_size_must(contain: bool, blob, centre_x_meas) -> None:
+    # The track (100, 100, 40, 20) meets one blob nothing else claims, within the resize
+    # bounds: its size moves by size_alpha toward the blob's. With containment the centre is
+    # measured where a box of that new size, moved as little as it must, holds the blob (or
+    # lies within it): x 120 -> centre_x_meas; without, at the blob's centre, 130 or 133.
+    cfg = TrackerConfig(contain_resize=contain)
+    trk = Tracker(cfg)
+    for _ in range(3):
+        trk.update(dets((100, 100, 40, 20)), None, DT, SIZE)
+    (a,) = trk.update(dets(blob), None, DT, SIZE)
+    assert a.action is TrackAction.RESIZE
+    alpha = cfg.kalman.size_alpha
+    box = np.asarray(a.xywh_px)
+    assert box[2:] == pytest.approx((1 - alpha) * np.array([40, 20]) + alpha * np.array(blob[2:]))
+    cx, cy = box[:2] + box[2:] / 2
+    assert cy == pytest.approx(110.0, abs=0.01)  # the new height holds (or fits in) the blob as it is
+    if contain:
+        assert 120.0 <= cx <= centre_x_meas + 1e-9
+    else:
+        assert cx > 123.0
+
+
+@pytest.mark.parametrize("contain", [True, False])
 def test_a_small_near_blob_pulls_the_track_only_to_reach_it_and_keeps_its_size(contain: bool) -> None:
     # egtest01's case: the only blob is a small part of the car, just past the track's lower
     # edge (no overlap: a Near match, far smaller than the track).
@@ -261,7 +293,7 @@ def test_a_coasting_track_its_model_looked_for_and_missed_is_not_published() -> 
     """Car 1's model searched and did not find it (MISSING: under a tree); car 2 has no model to
     look with (None). Both coast, only car 2's prediction is shown; found again, car 1 is."""
     answer: dict[int, object] = {1: MISSING, 2: None}
-    trk = Tracker(TrackerConfig())
+    trk = Tracker(TrackerConfig(unseen_grace_frames=0))
     for _ in range(3):
         trk.update(dets((100, 100, 20, 20), (300, 300, 20, 20)), None, DT, SIZE, search=lambda t: answer[t.id])
     out = trk.update(dets(), None, DT, SIZE, search=lambda t: answer[t.id])
@@ -276,13 +308,31 @@ def test_a_coasting_track_its_model_looked_for_and_missed_is_not_published() -> 
 def test_a_search_refused_as_another_tracks_vehicle_leaves_the_track_unseen() -> None:
     """Car 1's search finds car 2 where car 2's track is predicted: refused, car 1 was looked for
     and not found, so its coasting prediction is not shown."""
-    trk = Tracker(TrackerConfig(search_exclusive_iou=0.3))
+    trk = Tracker(TrackerConfig(search_exclusive_iou=0.3, unseen_grace_frames=0))
     search = lambda t: (130.0, 100.0, 20.0, 20.0) if t.id == 1 else None  # noqa: E731
     for _ in range(3):
         trk.update(dets((100, 100, 20, 20), (130, 100, 20, 20)), None, DT, SIZE, search=search)
     out = trk.update(dets(), None, DT, SIZE, search=search)
     assert [(t.id, t.state, t.unseen) for t in out] == [(1, K, True), (2, K, False)]
     assert [t.id for t in published(out)] == [2]
+
+
+@pytest.mark.parametrize("grace", [0, 3])
+def test_an_unseen_track_is_hidden_only_after_its_grace_of_missed_looks(grace: int) -> None:
+    """The search misses car 1 in frames 1-2, finds it in frame 3 (the count starts again),
+    then misses it for good: its prediction is shown while the misses in a row are at most
+    ``grace``, hidden from the next one on."""
+    answer: list[object] = [MISSING, MISSING, (101.0, 100.0, 20.0, 20.0)] + [MISSING] * 6
+    trk = Tracker(TrackerConfig(unseen_grace_frames=grace))
+    for _ in range(3):
+        trk.update(dets((100, 100, 20, 20)), None, DT, SIZE)
+    shown_at, misses_in_a_row = [], 0
+    for a in answer:
+        (t,) = trk.update(dets(), None, DT, SIZE, search=lambda _t, a=a: a)
+        misses_in_a_row = misses_in_a_row + 1 if a is MISSING else 0
+        assert t.unseen == (misses_in_a_row > grace)
+        shown_at.append(bool(published((t,))))
+    assert shown_at == [n <= grace for n in (1, 2, 0, 1, 2, 3, 4, 5, 6)]
 
 
 @pytest.mark.parametrize("exclusive", [0.3, None])
@@ -386,6 +436,8 @@ def test_bad_dt_is_refused() -> None:
     (TrackerConfig, "max_heading_deg", -1.0, "in [0, 180]"),
     (TrackerConfig, "heading_min_speed_px", float("inf"), "a finite number >= 0"),
     (TrackerConfig, "contain_fragments", 1, "a bool"),
+    (TrackerConfig, "contain_resize", 1, "a bool"),
+    (TrackerConfig, "unseen_grace_frames", -1, "an int >= 0"),
     (TrackerConfig, "search_exclusive_iou", 0.0, "None or in (0, 1]"),
     (TrackerConfig, "search_exclusive_iou", 1.5, "None or in (0, 1]"),
     (TrackerConfig, "share_min_frames", 51, "None or an int in [1, share_window_frames=50]"),

@@ -155,6 +155,13 @@ class TrackerConfig:
     restore_probation_s: float = 1.0
     # Longest coast in frames (whichever limit comes first): bounds work at high frame rates.
     max_coast_frames: int = 30
+    # Frames in a row a coasting track's search may look and miss before the track is unseen
+    # (not published): the paper's single-target recall ends at the first frame without the
+    # target's box, and a search misses a car now and then for a frame or two (egtest01, full
+    # system, frames 1799-1801 with contain_resize: recall 1.00 -> 0.988 with 0 or 2, 1.00
+    # with 3). Higher shows more predictions the model rejects: bench.track's clips, seeds
+    # 0-3, full system, 0 -> 3: MOTA summed 10.87 -> 10.73, IDF1 12.84 -> 12.81.
+    unseen_grace_frames: int = 3
     # A coasting track whose centroid is this far outside the image is removed: larger keeps
     # tracks grazing the edge (re-entry keeps the ID), smaller frees the ones that left.
     exit_margin_px: float = 0.0
@@ -180,6 +187,15 @@ class TrackerConfig:
     # is corrected to the fragment's. egtest01, MTD: a 7x10 px part of the 39x26 px car pulled
     # the track off it for 5 frames (recall 0.73 -> 1.00 with it on, mean IoU 0.59 -> 0.63).
     contain_fragments: bool = True
+    # A lone resized blob (Resize: a Split or Merge nothing else claims) sets the size's new
+    # smoothed value, and the centre moves only as far as a box of that size must to hold the
+    # blob (or to lie within the larger blob); off, the centre is corrected to the blob's while
+    # the size follows it only by size_alpha. bench.track's clips, seeds 0-3 (20 runs, full
+    # system): MOTA summed 10.31 -> 10.87, IDF1 12.57 -> 12.84, look-alike ID switches 189 ->
+    # 181 (busy 146 -> 138, occlusion 36 -> 30, but pan-convoy 7 -> 13: re-captures among its
+    # eight identical cars after a pan away come out in another order). Only the shrinking
+    # (Split) case: MOTA 10.33; only the growing (Merge) case: 10.54.
+    contain_resize: bool = True
     # Two confirmed tracks whose overlap covers this share of the smaller box are one target:
     # the one a detection measured (else the older) stays, the other is dropped (not lost).
     # Lower merges neighbours in a tight convoy; > 1 disables (the paper has no such rule).
@@ -216,9 +232,12 @@ class TrackerConfig:
                  f"None or an int in [1, share_window_frames={self.share_window_frames}]")
         _require(self, "max_coast_frames", isinstance(self.max_coast_frames, int)
                  and self.max_coast_frames >= 1, "an int >= 1")
+        _require(self, "unseen_grace_frames", isinstance(self.unseen_grace_frames, int)
+                 and not isinstance(self.unseen_grace_frames, bool) and self.unseen_grace_frames >= 0, "an int >= 0")
         _require(self, "duplicate_containment", _finite(self.duplicate_containment) and self.duplicate_containment > 0,
                  "a finite number > 0 (> 1 disables)")
         _require(self, "contain_fragments", isinstance(self.contain_fragments, bool), "a bool")
+        _require(self, "contain_resize", isinstance(self.contain_resize, bool), "a bool")
         _require(self, "search_exclusive_iou", self.search_exclusive_iou is None or (
                  _finite(self.search_exclusive_iou) and 0 < self.search_exclusive_iou <= 1), "None or in (0, 1]")
         _require(self, "max_heading_deg", _finite(self.max_heading_deg) and 0 <= self.max_heading_deg <= 180,

@@ -23,7 +23,7 @@ import numpy as np
 
 from tracking.association import TrackAction, associate
 from tracking.geometry import intersection_area, iou_matrix, moves_against, shift_to_contain
-from tracking.kalman import BoxFilter
+from tracking.kalman import BoxFilter, smooth_size
 from tracking.track_config import TrackerConfig
 from tracking.types import Detections
 
@@ -71,8 +71,9 @@ class Track:
     # detection since (TrackerConfig.restore_probation_s): a candidate, not yet shown.
     probation: bool = False
     # Not measured this frame, and the search looked for it with the target's appearance model
-    # and did not find it (or found another track's vehicle): the prediction is a guess the
-    # model rejects, so it is not shown (``published``).
+    # and did not find it (or found another track's vehicle) in more than
+    # ``TrackerConfig.unseen_grace_frames`` frames in a row: the prediction is a guess the model
+    # rejects, so it is not shown (``published``).
     unseen: bool = False
 
 
@@ -137,7 +138,8 @@ class _Entry:
     restored: bool = False  # a lost target's ID: its share waits for the whole window
     travel_v: np.ndarray | None = None  # px/s, this image's coordinates
     travel_n: int = 0  # samples in travel_v
-    unseen: bool = False  # searched this frame, not found
+    unseen: bool = False  # searched and not found for more than unseen_grace_frames frames in a row
+    missed_looks: int = 0  # frames in a row its search looked and did not find it
 
     def view(self, window: int) -> Track:
         travel = None if self.travel_v is None else (float(self.travel_v[0]), float(self.travel_v[1]))
@@ -276,13 +278,27 @@ class Tracker:
                         found, looked = None, True
                 if found is not None:
                     box, e.searched = np.asarray(found, float).reshape(4), True
-                e.unseen = looked and box is None
+                if looked and box is None:
+                    e.missed_looks += 1
+                    e.unseen = e.missed_looks > cfg.unseen_grace_frames
+            if box is not None:
+                e.missed_looks = 0
             # A motion detection's corners move with the vehicle whatever part of it the blob
             # holds: their flow measures the velocity (a search's box has none).
             v_meas = det_flow[j] / dt_s if box is not None and not e.searched and dt_s > 0 else None
             if part and not e.searched and cfg.contain_fragments:
                 # No search confirmed it: only part of the target (or a blob around it) was seen.
                 e.filt.correct(shift_to_contain(e.filt.xywh_px, box), update_size=False, velocity_px_s=v_meas)
+            elif box is not None and e.action is TrackAction.RESIZE and not e.searched and cfg.contain_resize:
+                # The size moves only part of the way to the blob's (size_alpha), so the centre
+                # moves only as far as a box of that new size must to hold the blob, or to lie
+                # within it, not to the blob's centre: a part of the car at one end, or the car
+                # with its shadow or a neighbour's edge, would pull the box off the car.
+                wh = smooth_size(e.filt.wh_px, box[2:], cfg.kalman.size_alpha)
+                c = e.filt.xywh_px[:2] + e.filt.wh_px / 2
+                e.filt.correct(shift_to_contain(np.concatenate([c - wh / 2, wh]), box), update_size=False,
+                               velocity_px_s=v_meas)
+                e.filt.wh_px = wh
             elif box is not None:
                 e.filt.correct(box, update_size=e.searched or e.action is not TrackAction.SPLIT, velocity_px_s=v_meas)
             e.measured = None if box is None else tuple(float(v) for v in box)
@@ -382,7 +398,8 @@ Measured on egtest01: with 5 frames the target is "lost" at its first 6-frame de
 def published(tracks: tuple[Track, ...], max_coast_frames: int = PUBLISH_COAST_FRAMES) -> list[Track]:
     """The tracks shown to the outside (``--tracks-out``, the record's published rows): confirmed
     ones, and coasting ones for at most ``max_coast_frames`` frames unless their appearance
-    model looked for them this frame and did not find them (``Track.unseen``); not a scan's
+    model has looked for them and not found them for more than a few frames in a row
+    (``Track.unseen``, ``TrackerConfig.unseen_grace_frames``); not a scan's
     restoration until a motion detection has measured it (``Track.probation``).
 
     A scan's restoration: the full-frame scan offers chance look-alikes on static texture, which
@@ -401,7 +418,9 @@ def published(tracks: tuple[Track, ...], max_coast_frames: int = PUBLISH_COAST_F
     vehicle 1 1.00 -> 0.37 (its first unseen coasting frame), truck4 0.15 -> 0.11 (0-based
     frame 207 instead of 217), orbit vehicle 3 0.31 -> 0.30. Without a model
     (the MTD configuration, or a target too small for one) coasting boxes are shown as before:
-    the paper's recall counts the first frame without a box as drift. The MAVLink camera
+    the paper's recall counts the first frame without a box as drift. The grace of
+    ``unseen_grace_frames`` (3) buys single-target rows back from a search that misses the car
+    for a frame or two, at part of the MOT gain (see the field). The MAVLink camera
     (``companion.app``) still reports a coasting target, as COASTING.
     """
     return [t for t in tracks if shown(t.state, t.misses, t.probation, t.unseen, max_coast_frames)]
