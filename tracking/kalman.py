@@ -40,7 +40,7 @@ from filterpy.kalman import KalmanFilter
 from filterpy.kalman import predict as kf_predict
 from filterpy.kalman import update as kf_update
 
-from tracking.geometry import apply_homography
+from tracking.geometry import apply_homography, shift_to_contain
 from tracking.track_config import KalmanConfig
 
 __all__ = [
@@ -213,3 +213,14 @@ class BoxFilter:
             self.kf.update(c)
         if update_size:
             self.wh_px = smooth_size(self.wh_px, b[2:], self.config.size_alpha)
+
+    def correct_resized(self, blob_xywh_px: np.ndarray, velocity_px_s: np.ndarray | None = None) -> None:
+        """Correct from a blob taken as the target resized: the size moves by ``size_alpha``
+        toward the blob's, and the centroid is measured where a box of that new size, moved as
+        little as it must, holds the blob or lies within it (not at the blob's centre, which a
+        part of the car at one end, or the car with its shadow, would pull off it)."""
+        b = np.asarray(blob_xywh_px, float).reshape(4)
+        wh = smooth_size(self.wh_px, b[2:], self.config.size_alpha)
+        c = self.xywh_px[:2] + self.wh_px / 2
+        self.correct(shift_to_contain(np.concatenate([c - wh / 2, wh]), b), update_size=False, velocity_px_s=velocity_px_s)
+        self.wh_px = wh

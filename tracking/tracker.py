@@ -23,7 +23,7 @@ import numpy as np
 
 from tracking.association import TrackAction, associate
 from tracking.geometry import intersection_area, iou_matrix, moves_against, shift_to_contain
-from tracking.kalman import BoxFilter, smooth_size
+from tracking.kalman import BoxFilter
 from tracking.track_config import TrackerConfig
 from tracking.types import Detections
 
@@ -290,15 +290,7 @@ class Tracker:
                 # No search confirmed it: only part of the target (or a blob around it) was seen.
                 e.filt.correct(shift_to_contain(e.filt.xywh_px, box), update_size=False, velocity_px_s=v_meas)
             elif box is not None and e.action is TrackAction.RESIZE and not e.searched and cfg.contain_resize:
-                # The size moves only part of the way to the blob's (size_alpha), so the centre
-                # moves only as far as a box of that new size must to hold the blob, or to lie
-                # within it, not to the blob's centre: a part of the car at one end, or the car
-                # with its shadow or a neighbour's edge, would pull the box off the car.
-                wh = smooth_size(e.filt.wh_px, box[2:], cfg.kalman.size_alpha)
-                c = e.filt.xywh_px[:2] + e.filt.wh_px / 2
-                e.filt.correct(shift_to_contain(np.concatenate([c - wh / 2, wh]), box), update_size=False,
-                               velocity_px_s=v_meas)
-                e.filt.wh_px = wh
+                e.filt.correct_resized(box, velocity_px_s=v_meas)  # moved only as far as its new size must
             elif box is not None:
                 e.filt.correct(box, update_size=e.searched or e.action is not TrackAction.SPLIT, velocity_px_s=v_meas)
             e.measured = None if box is None else tuple(float(v) for v in box)
