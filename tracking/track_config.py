@@ -158,8 +158,8 @@ class TrackerConfig:
     # Frames in a row a coasting track's search may look and miss before the track is unseen
     # (not published): the paper's single-target recall ends at the first frame without the
     # target's box, and a search misses a car now and then for a frame or two (egtest01, full
-    # system, frames 1799-1801 with contain_resize: recall 1.00 -> 0.988 with 0 or 2, 1.00
-    # with 3). Higher shows more predictions the model rejects: bench.track's clips, seeds
+    # system, frames 1799-1801 with contain_resize: recall 1.00 -> 0.988 with 0, 0.989 with 2,
+    # 1.00 with 3). Higher shows more predictions the model rejects: bench.track's clips, seeds
     # 0-3, full system, 0 -> 3: MOTA summed 10.87 -> 10.73, IDF1 12.84 -> 12.81.
     unseen_grace_frames: int = 3
     # A coasting track whose centroid is this far outside the image is removed: larger keeps

@@ -412,7 +412,8 @@ def published(tracks: tuple[Track, ...], max_coast_frames: int = PUBLISH_COAST_F
     (the MTD configuration, or a target too small for one) coasting boxes are shown as before:
     the paper's recall counts the first frame without a box as drift. The grace of
     ``unseen_grace_frames`` (3) buys single-target rows back from a search that misses the car
-    for a frame or two, at part of the MOT gain (see the field). The MAVLink camera
+    for a frame or two, at part of the MOT gain (see the field; bench.pntrack on 2f2a927: busy
+    vehicle 1 back to 1.00, egtest01 1.00, truck4 0.25). The MAVLink camera
     (``companion.app``) still reports a coasting target, as COASTING.
     """
     return [t for t in tracks if shown(t.state, t.misses, t.probation, t.unseen, max_coast_frames)]
