@@ -60,7 +60,7 @@ from bench.datasets import (
     require_uav123,
     require_vivid,
 )
-from bench.report import BENCHMARKS_MD, provenance, reference_ms, write_section
+from bench.report import BENCHMARKS_MD, provenance, reference_ms, reference_note, write_section
 from tracking.config import MotionConfig
 from tracking.geometry import apply_homography, iou_matrix, overlap_ratios
 from tracking.motion import HomographyPrior
@@ -798,9 +798,7 @@ def render_markdown(sims: Sequence[SimResult], reals: Sequence[RealResult], skip
         "  (`time.thread_time`, `cv2.setNumThreads(1)`) in motion compensation, detection (clustering,",
         "  box refinement, persistency) and their sum (vision-only run); rendering, decoding and any",
         "  later stage (tracking) excluded. CPU time keeps other load on the machine out of the figure,",
-        "  not the host's state: *machine reference* (`bench.report.reference_ms`, a fixed FAST + LK +",
-        f"  LMedS workload at 640x480) was {', then '.join(f'{v:.1f} ms' for v in reference) or 'not measured'}"
-        " before and after the runs; compare ms across runs only in proportion to it.",
+        "  not the host's state. " + reference_note(reference, "the runs"),
         f"- **Coverage** (real sequences): share of frames from frame {REAL_SKIP_FRAMES} on where a detection has",
         "  IoU >= 0.3 with the annotated target. *Other detections* are the rest per frame: both",
         "  sequences have unannotated moving vehicles, so these are not all false positives.",

@@ -34,7 +34,7 @@ import cv2
 import numpy as np
 
 from bench.datasets import data_root
-from bench.report import BENCHMARKS_MD, provenance, reference_ms, sequence_arguments, write_section
+from bench.report import BENCHMARKS_MD, provenance, reference_ms, reference_note, sequence_arguments, write_section
 from bench.track import (RunOutput, SimClip, _fmt, _real_sequences, parse_seeds, render_scenario, run_clip, run_source,
                          score_peers, summarise_seeds)
 from tracking.evaluation import mot_metrics, recapture_events, score_auto_initialised
@@ -304,10 +304,7 @@ def tables(result: dict) -> dict[str, list[str]]:
             lines.append(f"| {label} | {r['frames']} | {r['mean_live_tracks']:.1f} | {r['motion_ms']:.1f} | {r['detect_ms']:.1f} | {r['track_ms']:.1f} | "
                          f"{r['learn_ms']:.1f} | {r['total_ms']:.1f} / {r['total_ms_p95']:.1f} | {r['fps']:.0f} / {r['fps_mean']:.0f} | "
                          f"{', '.join(f'{v:.1f}' for v in r.get('total_ms_runs', ()))} |")
-        ref = result["speed"].get("reference_ms", ())
-        lines += ["", "*Machine reference* (`bench.report.reference_ms`, a fixed FAST + LK + LMedS workload at 640x480, "
-                  f"one thread): {', then '.join(f'{v:.1f} ms' for v in ref) or 'not measured'} before and after the clips; "
-                  "compare fps across runs only in proportion to it."]
+        lines += ["", reference_note(result["speed"].get("reference_ms", ()), "the clips")]
         out["speed"] = lines
         pf = speed.get("peers_fps", {})
         if pf:

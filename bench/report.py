@@ -13,7 +13,7 @@ import platform
 import subprocess
 from pathlib import Path
 
-__all__ = ["BENCHMARKS_MD", "HEADER", "write_section", "provenance", "reference_ms"]
+__all__ = ["BENCHMARKS_MD", "HEADER", "write_section", "provenance", "reference_ms", "reference_note"]
 
 BENCHMARKS_MD = Path(__file__).resolve().parent.parent / "docs" / "benchmarks.md"
 """The project's benchmark page (docs/benchmarks.md)."""
@@ -147,4 +147,13 @@ def reference_ms(repeats: int = 15, seed: int = 0) -> float:
     finally:
         cv2.setNumThreads(threads)
     return float(np.median(times))
+
+
+def reference_note(values_ms, around: str) -> str:
+    """The sentence printed under a speed table: :func:`reference_ms` as measured before and
+    after ``around`` (e.g. "the clips"), and how to read it."""
+    measured = ", then ".join(f"{v:.1f} ms" for v in values_ms) or "not measured"
+    return ("*Machine reference* (`bench.report.reference_ms`, a fixed FAST + LK + LMedS workload at 640x480, "
+            f"one thread): {measured} before and after {around}; compare speed figures across runs only in "
+            "proportion to it.")
 
