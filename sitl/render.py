@@ -158,10 +158,12 @@ class Simulator:
             h_layer = plane_to_image_homography(self.k, pose, layer.height_m) @ w.a_ne_from_map
             tex = cv2.warpPerspective(layer.bgra, h_layer, (width, height), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=(0, 0, 0, 0))
             alpha = tex[..., 3]
-            if not alpha.any():
+            covered = np.flatnonzero(alpha)  # canopy and roofs cover a small part of the view:
+            if not len(covered):  # blend only there (elsewhere alpha 0 leaves the pixel as it is)
                 continue
-            a = alpha.astype(np.float32)[..., None] * np.float32(1 / 255)
-            img = (img * (1 - a) + tex[..., :3] * a).astype(np.uint8)
+            a = alpha.reshape(-1)[covered].astype(np.float32)[:, None] * np.float32(1 / 255)
+            flat = img.reshape(-1, 3)
+            flat[covered] = (flat[covered] * (1 - a) + tex.reshape(-1, 4)[covered, :3] * a).astype(np.uint8)
             inner = idbuf[_PAD_PX:_PAD_PX + height, _PAD_PX:_PAD_PX + width]
             inner[alpha >= 128] = 0
         if vehicles and n:
@@ -183,9 +185,12 @@ class Simulator:
                 continue
             hull = cv2.convexHull(np.round(pts * 16).astype(np.int32).reshape(-1, 1, 2))
             cv2.fillConvexPoly(mask, hull, 255, cv2.LINE_AA, 4)
-        if mask.any():
-            m = cv2.GaussianBlur(mask, (3, 3), 0).astype(np.float32)[..., None] * np.float32(0.45 / 255)
-            img[:] = (img * (1 - m)).astype(np.uint8)
+        soft = cv2.GaussianBlur(mask, (3, 3), 0).reshape(-1)
+        under = np.flatnonzero(soft)  # darken only under a shadow (elsewhere the factor is 1)
+        if len(under):
+            m = soft[under].astype(np.float32)[:, None] * np.float32(0.45 / 255)
+            flat = img.reshape(-1, 3)
+            flat[under] = (flat[under] * (1 - m)).astype(np.uint8)
 
     def _draw_vehicle(
         self, img: np.ndarray, idbuf: np.ndarray, px: np.ndarray, i: int, spec: VehicleSpec
