@@ -419,8 +419,10 @@ def scenario_camera(scenario) -> CameraConfig:
 class TelemetrySimCamera:
     """The ``sim:`` source driven by telemetry: renders what the camera sees where MAVLink says it is.
 
-    Each frame is captured at the newest instant both attitude and position reach (so its pose
-    is interpolated, never guessed) and rendered with :meth:`sitl.render.Simulator.render_view`
+    Frames are filmed at the scenario's fps on our clock, each at the pose telemetry gives for
+    its capture instant (attitude interpolated or extrapolated up to the buffer's
+    ``max_extrapolation_s``, position, at its lower rate, up to ``position_max_extrapolation_s``);
+    when telemetry is too late for that, at the newest instant both reach. Each is rendered with :meth:`sitl.render.Simulator.render_view`
     at that pose; the ground vehicles are placed at the flight time the autopilot's boot clock
     gives (``boot_ms_at_start`` of the scenario is flight time 0, as ``SimVehicle`` does). When
     telemetry stops the simulated camera keeps filming: flight time runs on from the last fix
@@ -476,9 +478,16 @@ class TelemetrySimCamera:
             if wait > 0 and self._stop.wait(wait):
                 return
             now = self._clock()
-            t_cap = self._buffer.newest_common_time_s()
-            state = None
-            if t_cap is not None and now - t_cap <= self._stale_s and (last_t is None or t_cap > last_t):
+            # Film now, as a camera does: the pose at this instant, interpolated or (position at
+            # its lower rate) extrapolated within the buffer's bounds. Only when telemetry is too
+            # late for that, at the newest instant both attitude and position reach.
+            st = self._buffer.state_at(now, now) if last_t is None or now > last_t else None
+            t_cap: float | None = now
+            if st is None or st.state is None or not st.state.has_position:
+                t_cap = self._buffer.newest_common_time_s()
+                st = None
+            state = st.state if st is not None else None
+            if state is None and t_cap is not None and now - t_cap <= self._stale_s and (last_t is None or t_cap > last_t):
                 st = self._buffer.state_at(t_cap, now)
                 state = st.state if st.state is not None and st.state.has_position else None
             if state is not None:

@@ -195,6 +195,25 @@ def test_real_time_flight_records_telemetry_mavlink_and_fixes(live_flight: Path)
     assert {"motion", "detect", "track", "total"} <= set(diag[0]["timings_ms"])
 
 
+
+def test_the_simulated_camera_films_at_its_own_rate_not_at_the_position_telemetrys(live_flight: Path) -> None:
+    """A camera films on its clock: each frame's pose is telemetry's at that instant (position,
+    at 10 Hz, extrapolated up to the buffer's bound), not the newest instant attitude and
+    position both reached, which came in pairs a few ms apart once per position sample (the
+    demo filmed at about 14 fps in bursts; half its frame intervals were under 23 ms or over 80)."""
+    f = read_flight(live_flight, [S.IMAGE, S.POSITION])
+    t_img = np.array([t for t, _ in f.topic(S.IMAGE)], float) / 1e9
+    t_pos = np.array([t for t, _ in f.topic(S.POSITION)], float) / 1e9
+    period_s = 1 / 25.0  # out-of-view's fps
+    dt = np.diff(t_img)
+    assert len(t_pos) >= 30 and len(dt) >= 100, (len(t_pos), len(dt))
+    # Dropped frames (the companion busy) leave longer gaps, never shorter ones: no bursts.
+    assert np.mean(dt < 0.5 * period_s) <= 0.05, np.percentile(dt, [5, 25, 50, 75, 95]).round(4)
+    # More frames than position samples came in over the same time: the camera does not wait for them.
+    inside = (t_img >= t_pos[0]) & (t_img <= t_pos[-1])
+    assert inside.sum() >= 1.5 * len(t_pos), (inside.sum(), len(t_pos))
+
+
 # --------------------------------------------------------------------------- cut files and recovery
 
 
