@@ -59,9 +59,10 @@ PAPER_EGLIN1 = {
 PAPER_COLUMN = {"Proposed": "full", "MTD": "mtd", "TLD": "TLD", "MIL": "MIL", "Meanshift": "MeanShift",
                 "SemiBoost": "Boosting"}
 
-# Speed clips: (label, scenario, vehicles kept, frames). The busy grid shows about three
-# spurious tracks (shadows, parallax) besides its vehicles, so fewer vehicles than tracks.
-SPEED_CLIPS = (("~1 track", "out-of-view", 1, 140), ("~5 tracks", "busy", 3, 250), ("~10 tracks", "busy", 8, 250))
+# Speed clips: (label, scenario, vehicles kept, frames). The busy grid shows a spurious track
+# or so (shadows, parallax) besides its vehicles: 4 vehicles gave 4.6 live tracks and 10 gave
+# 10.3 at 283dc1b (3 and 8, the clips until then, gave 3.0 and 8.6: short of their labels).
+SPEED_CLIPS = (("~1 track", "out-of-view", 1, 140), ("~5 tracks", "busy", 4, 250), ("~10 tracks", "busy", 10, 250))
 
 
 def choose_target(gt_rows: np.ndarray, min_visibility: float = TARGET_VISIBILITY) -> tuple[int, int] | None:
@@ -481,8 +482,8 @@ def _write_docs(result: dict, t: dict[str, list[str]], argv: list[str] | None) -
             "**Speed** of the full pipeline at 640x480, one thread (`cv2.setNumThreads(1)`), per-stage CPU time of the "
             "pipeline thread (`StepResult.timings_ms` with `time.thread_time` as the pipeline clock; rendering excluded), "
             "median over the clip's frames after the first, then the median over the clip's runs (each clip runs "
-            f"{max(r.get('runs', 1) for r in _speed_clips(result).values())} times in a row; the last column shows each run's median). The busy grid shows about three spurious tracks besides its "
-            "vehicles, so the clips keep fewer vehicles than the tracks they give; *mean live tracks* is what was measured. "
+            f"{max(r.get('runs', 1) for r in _speed_clips(result).values())} times in a row; the last column shows each run's median). The busy grid shows a spurious track or so besides its "
+            "vehicles; *mean live tracks* is what was measured. "
             "The speed clips run last, after the peers; other work on the machine at the same time slows them: thread "
             "CPU time keeps the waiting out, not cache and frequency effects, nor the host's state: see the *machine "
             "reference* under the table.", "", *t["speed"], "",
