@@ -422,8 +422,8 @@ class TelemetrySimCamera:
     Frames are filmed at the scenario's fps on our clock, each at the pose telemetry gives for
     its capture instant (attitude interpolated or extrapolated up to the buffer's
     ``max_extrapolation_s``, position, at its lower rate, up to ``position_max_extrapolation_s``);
-    when telemetry is too late for that, at the newest instant both reach. Each is rendered with :meth:`sitl.render.Simulator.render_view`
-    at that pose; the ground vehicles are placed at the flight time the autopilot's boot clock
+    when telemetry is too late for that, at the newest instant both reach. Each is rendered
+    with :meth:`sitl.render.Simulator.render_view` at that pose; the ground vehicles are placed at the flight time the autopilot's boot clock
     gives (``boot_ms_at_start`` of the scenario is flight time 0, as ``SimVehicle`` does). When
     telemetry stops the simulated camera keeps filming: flight time runs on from the last fix
     and the pose is the scenario's own. Frames come no faster than the scenario's fps.
