@@ -32,6 +32,7 @@ def test_defaults_are_valid_and_frozen():
     (ReacquireConfig, "claim_near_boxes", float("inf"), "a finite number >= 0"),
     (ReacquireConfig, "claim_near_min_similarity", 1.0, "in [0, 1)"),
     (ReacquireConfig, "claim_distinct_ratio", 0.5, "a finite number >= 1"),
+    (ReacquireConfig, "claim_position_decides", 1, "a bool"),
     (ReacquireConfig, "claim_max_area_ratio", 0.5, "a number >= 1"),
     (ReacquireConfig, "claim_max_heading_deg", 200.0, "in [0, 180]"),
     (ReacquireConfig, "claim_heading_min_speed_px", float("nan"), "a finite number >= 0"),

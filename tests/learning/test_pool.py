@@ -132,25 +132,59 @@ def _two_lost_cars(config: LearningConfig, bg: np.ndarray, a: np.ndarray, b: np.
     return pool
 
 
-def test_a_claim_goes_to_the_clearly_more_similar_lost_target_over_a_nearer_one() -> None:
+def test_a_clearly_more_similar_lost_target_outbids_a_nearer_one_only_where_position_does_not_decide() -> None:
     # Two cars return together, the same model in different finishes (the other one similar
-    # enough to pass the claim's bars); the first one's detection lies nearer to where the
-    # other was lost (carried positions are off after a long absence).
+    # enough to pass the claim's bars); carried positions are off after a long absence.
     rng = np.random.default_rng(3)
     bg = ground(rng)
     first, other = car(rng), lookalike(rng)
-    at = (80, 120)
-    frame = paste(bg, (first, at))
-    det = box(first, at)
+    rc = ReacquireConfig()
+    # About as near to where either should be (within 1.5x): appearance decides.
+    at = (80, 95)
+    frame, det = paste(bg, (first, at)), box(first, at)
     pool = _two_lost_cars(LearningConfig(), bg, first, other)
-    assert pool.lost[2].distance_boxes(det) < pool.lost[1].distance_boxes(det)
+    d1, d2 = pool.lost[1].distance_boxes(det), pool.lost[2].distance_boxes(det)
+    assert d2 < d1 < rc.claim_distinct_ratio * d2 and d1 <= rc.claim_near_boxes
     sims = {tid: pool.lost[tid].model.similarity(frame, det) for tid in (1, 2)}
-    assert sims[1] > sims[2] + ReacquireConfig().claim_similarity_margin
+    assert sims[1] > sims[2] + rc.claim_similarity_margin
     assert pool.claim(frame)(det) == 1 and 1 in pool.models and list(pool.lost) == [2]
-    # Position alone (an infinite margin) would have given it the nearer one's ID.
+    # Position alone (an infinite margin) cannot tell the two apart here: nobody claims.
     by_position = LearningConfig(reacquire=ReacquireConfig(claim_similarity_margin=float("inf")))
     pool = _two_lost_cars(by_position, bg, first, other)
+    assert pool.claim(frame)(det) is None
+    # Distinctly where track 2 should be (and near): track 2's, though track 1's model likes it
+    # more (among look-alikes that is chance); with claim_position_decides off, track 1 outbids.
+    at = (80, 120)
+    frame, det = paste(bg, (first, at)), box(first, at)
+    pool = _two_lost_cars(LearningConfig(), bg, first, other)
+    d1, d2 = pool.lost[1].distance_boxes(det), pool.lost[2].distance_boxes(det)
+    assert d2 <= rc.claim_near_boxes and d1 >= rc.claim_distinct_ratio * d2
+    assert pool.lost[1].model.similarity(frame, det) > pool.lost[2].model.similarity(frame, det) + rc.claim_similarity_margin
     assert pool.claim(frame)(det) == 2
+    outbid = LearningConfig(reacquire=ReacquireConfig(claim_position_decides=False))
+    assert _two_lost_cars(outbid, bg, first, other).claim(frame)(det) == 1
+
+
+def test_where_position_decides_the_target_there_may_refuse_a_claim_but_no_other_takes_it() -> None:
+    """The trade: a detection distinctly where one lost target should be, which that target's
+    model rejects, gets a new ID even when another lost target's model likes it. Right for a
+    look-alike whose model was learnt on a bad box fit (pan-convoy seed 0, frame 271: it went
+    to the car behind, a swap costing two identities); for a car of another look returning
+    where its neighbour should be, it costs the one identity a claim by appearance would have
+    kept."""
+    rng = np.random.default_rng(5)
+    bg = ground(rng)
+    first, other = car(rng), car(rng, body=200.0, glass=60.0, roof=110.0)  # another look
+    at = (80, 120)
+    frame, det = paste(bg, (first, at)), box(first, at)
+    rc = ReacquireConfig()
+    pool = _two_lost_cars(LearningConfig(), bg, first, other)
+    assert pool.lost[2].distance_boxes(det) <= rc.claim_near_boxes
+    assert pool.lost[1].distance_boxes(det) >= rc.claim_distinct_ratio * pool.lost[2].distance_boxes(det)
+    assert pool.lost[2].model.similarity(frame, det) < rc.claim_near_min_similarity < pool.lost[1].model.similarity(frame, det)
+    assert pool.claim(frame)(det) is None and sorted(pool.lost) == [1, 2]
+    outbid = LearningConfig(reacquire=ReacquireConfig(claim_position_decides=False))
+    assert _two_lost_cars(outbid, bg, first, other).claim(frame)(det) == 1
 
 
 def test_among_look_alikes_the_nearest_lost_target_claims() -> None:

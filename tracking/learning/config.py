@@ -335,6 +335,17 @@ class ReacquireConfig:
     # clips, seeds 0 and 1: pan-convoy seed 0 ID switches 7 -> 6 (re-captures 6 -> 7 of 10; the
     # case: two convoy cars 1.4 and 1.7 box lengths off), the rest unchanged.
     claim_distinct_ratio: float = 1.5
+    # Where the detection is where one lost target should be (within claim_near_boxes) and the
+    # next candidate is claim_distinct_ratio times farther, only that target may claim it: its
+    # similarity confirms or refuses, it is not outbid. Among look-alikes a model's similarity
+    # moves by chance (its positives learnt at another box fit): pan-convoy seed 1, frame 380,
+    # car 2's detection 0.25 box lengths from where car 2 should be and 1.95 from car 1, sims
+    # 0.41 and 0.57, was claimed by car 1 (then car 1's by car 2); seed 0, frame 271, car 3's
+    # model scored car 3 at 0.25 (learnt on a 33x26 blob) and car 2's 0.81 took it. Full system,
+    # bench.track's clips, seeds 0-3: IDF1 summed 12.81 -> 12.94, MOTA 10.726 -> 10.723,
+    # look-alike switches 181 -> 175 (pan-convoy 13 -> 8), re-captured within 15 frames 91 -> 97;
+    # out-of-view (two cars of different colours) unchanged. False: similarity may outbid.
+    claim_position_decides: bool = True
     # A detection moving more than this many degrees away from a lost target's last heading is
     # not that target: two convoys of look-alikes passing each other (pan-convoy, after a yaw
     # bump, frame 269 of seed 0: an east-bound car's lost ID claimed a west-bound car). Judged
@@ -377,6 +388,7 @@ class ReacquireConfig:
                  "a finite number >= 0")
         _require(self, "claim_near_min_similarity", _finite(self.claim_near_min_similarity)
                  and 0 <= self.claim_near_min_similarity < 1, "in [0, 1)")
+        _require(self, "claim_position_decides", isinstance(self.claim_position_decides, bool), "a bool")
         _require(self, "claim_distinct_ratio", _finite(self.claim_distinct_ratio) and self.claim_distinct_ratio >= 1,
                  "a finite number >= 1")
         _require(self, "claim_max_area_ratio", isinstance(self.claim_max_area_ratio, numbers.Real)

@@ -7,7 +7,8 @@
 2. ``claim(grey)`` gives it a ``ClaimFn``: before a detection gets a new ID it is compared
    with the lost targets (the nearest to where each would be now, if its box is similar
    enough, not a blob far larger than the target and not moving against the target's last
-   heading; a local cascade around it decides;
+   heading; a local cascade around it decides; where it is distinctly where one of them
+   should be, only that one may claim it;
    none where two look-alikes are about as far from it), so a returning target keeps its
    old ID. A scan's restoration no detection has confirmed is a candidate too: a chance
    match elsewhere in the frame does not keep the returning car from its ID;
@@ -183,8 +184,12 @@ class ModelPool:
             near = sorted((lt.distance_boxes(det_xywh_px), tid) for tid, lt in pending.items()
                           if lt.reachable(det_xywh_px, rc) and not lt.outgrown(det_xywh_px, rc.claim_max_area_ratio)
                           and not lt.heads_away(det_flow_px, self._dt_s, rc))
+            cands = near[:rc.claim_candidates]
+            if rc.claim_position_decides and cands and cands[0][0] <= rc.claim_near_boxes and (
+                    len(cands) == 1 or cands[1][0] >= rc.claim_distinct_ratio * cands[0][0]):
+                cands = cands[:1]  # where just this one should be: appearance may refuse, not outbid
             sims = [(pending[tid].model.similarity(grey, det_xywh_px), tid, d <= rc.claim_near_boxes, d)
-                    for d, tid in near[:rc.claim_candidates]]
+                    for d, tid in cands]
             sims = [(sim, tid, at, d) for sim, tid, at, d in sims
                     if sim >= (rc.claim_near_min_similarity if at else rc.claim_min_similarity)]
             if not sims:
