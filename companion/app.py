@@ -423,10 +423,11 @@ class TelemetrySimCamera:
     its capture instant (attitude interpolated or extrapolated up to the buffer's
     ``max_extrapolation_s``, position, at its lower rate, up to ``position_max_extrapolation_s``);
     when telemetry is too late for that, at the newest instant both reach. Each is rendered
-    with :meth:`sitl.render.Simulator.render_view` at that pose; the ground vehicles are placed at the flight time the autopilot's boot clock
-    gives (``boot_ms_at_start`` of the scenario is flight time 0, as ``SimVehicle`` does). When
-    telemetry stops the simulated camera keeps filming: flight time runs on from the last fix
-    and the pose is the scenario's own. Frames come no faster than the scenario's fps.
+    with :meth:`sitl.render.Simulator.render_view` at that pose; the ground vehicles are placed
+    at the flight time the autopilot's boot clock gives (``boot_ms_at_start`` of the scenario is
+    flight time 0, as ``SimVehicle`` does). When telemetry stops the simulated camera keeps
+    filming: flight time runs on from the last fix and the pose is the scenario's own. Frames
+    come no faster than the scenario's fps.
     """
 
     def __init__(self, scenario, buffer: TelemetryBuffer, camera: CameraConfig, *, clock: Callable[[], float], stop: threading.Event,
@@ -481,15 +482,14 @@ class TelemetrySimCamera:
             # Film now, as a camera does: the pose at this instant, interpolated or (position at
             # its lower rate) extrapolated within the buffer's bounds. Only when telemetry is too
             # late for that, at the newest instant both attitude and position reach.
-            st = self._buffer.state_at(now, now) if last_t is None or now > last_t else None
             t_cap: float | None = now
-            if st is None or st.state is None or not st.state.has_position:
+            st = self._buffer.state_at(now, now) if last_t is None or now > last_t else None
+            state = st.state if st is not None and st.state is not None and st.state.has_position else None
+            if state is None:
                 t_cap = self._buffer.newest_common_time_s()
-                st = None
-            state = st.state if st is not None else None
-            if state is None and t_cap is not None and now - t_cap <= self._stale_s and (last_t is None or t_cap > last_t):
-                st = self._buffer.state_at(t_cap, now)
-                state = st.state if st.state is not None and st.state.has_position else None
+                if t_cap is not None and now - t_cap <= self._stale_s and (last_t is None or t_cap > last_t):
+                    st = self._buffer.state_at(t_cap, now)
+                    state = st.state if st.state is not None and st.state.has_position else None
             if state is not None:
                 t_flight = self._flight_time(state.boot_ms)
                 pose = self._pose(state)

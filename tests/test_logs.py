@@ -195,7 +195,6 @@ def test_real_time_flight_records_telemetry_mavlink_and_fixes(live_flight: Path)
     assert {"motion", "detect", "track", "total"} <= set(diag[0]["timings_ms"])
 
 
-
 def test_the_simulated_camera_films_at_its_own_rate_not_at_the_position_telemetrys(live_flight: Path) -> None:
     """A camera films on its clock: each frame's pose is telemetry's at that instant (position,
     at 10 Hz, extrapolated up to the buffer's bound), not the newest instant attitude and
