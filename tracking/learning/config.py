@@ -376,6 +376,11 @@ class ReacquireConfig:
     reach_base_boxes: float = 2.0
     max_speed_boxes_s: float = 3.0
 
+    def apart(self, near_boxes: float, far_boxes: float) -> bool:
+        """Does position tell two lost targets apart: is the farther ``claim_distinct_ratio``
+        times (or more) as far from where it should be as the nearer?"""
+        return far_boxes >= self.claim_distinct_ratio * near_boxes
+
     def __post_init__(self) -> None:
         _require(self, "lost_timeout_s", _finite(self.lost_timeout_s) and self.lost_timeout_s >= 0, "a finite number >= 0")
         for n in ("max_lost", "scans_per_frame", "claim_candidates"):

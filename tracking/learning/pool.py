@@ -186,7 +186,7 @@ class ModelPool:
                           and not lt.heads_away(det_flow_px, self._dt_s, rc))
             cands = near[:rc.claim_candidates]
             if rc.claim_position_decides and cands and cands[0][0] <= rc.claim_near_boxes and (
-                    len(cands) == 1 or cands[1][0] >= rc.claim_distinct_ratio * cands[0][0]):
+                    len(cands) == 1 or rc.apart(cands[0][0], cands[1][0])):
                 cands = cands[:1]  # where just this one should be: appearance may refuse, not outbid
             sims = [(pending[tid].model.similarity(grey, det_xywh_px), tid, d <= rc.claim_near_boxes, d)
                     for d, tid in cands]
@@ -199,7 +199,7 @@ class ModelPool:
             # chance, the nearest is tried first.
             best = max(sim for sim, _, _, _ in sims)
             alike = [(sim, tid, at, d) for sim, tid, at, d in sims if sim >= best - rc.claim_similarity_margin]
-            if len(alike) > 1 and alike[1][3] < rc.claim_distinct_ratio * alike[0][3]:
+            if len(alike) > 1 and not rc.apart(alike[0][3], alike[1][3]):
                 # Look-alikes both about as far from where they should be: position cannot
                 # tell which this is, and a wrong claim costs two identities, not one.
                 return None
@@ -298,7 +298,7 @@ class ModelPool:
             if oid == tid or not lt.reachable(box_xywh_px, rc) or lt.outgrown(box_xywh_px, rc.claim_max_area_ratio):
                 continue
             d_o = lt.distance_boxes(box_xywh_px)
-            if d_o * rc.claim_distinct_ratio <= d:
+            if rc.apart(d_o, d):
                 need = rc.claim_near_min_similarity if d_o <= rc.claim_near_boxes else rc.claim_min_similarity
                 if lt.model.similarity(grey, box_xywh_px) >= need:
                     return True
