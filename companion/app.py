@@ -474,6 +474,12 @@ class TelemetrySimCamera:
         k = 0
         last_t: float | None = None
         anchor: tuple[float, float] | None = None  # (our time, flight time) of the last telemetry frame
+
+        def placed(t_s: float, now_s: float):
+            """The vehicle at ``t_s`` when telemetry gives its position there, else None."""
+            s = self._buffer.state_at(t_s, now_s).state
+            return s if s is not None and s.has_position else None
+
         while not self._stop.is_set():
             wait = due - self._clock()
             if wait > 0 and self._stop.wait(wait):
@@ -483,13 +489,11 @@ class TelemetrySimCamera:
             # its lower rate) extrapolated within the buffer's bounds. Only when telemetry is too
             # late for that, at the newest instant both attitude and position reach.
             t_cap: float | None = now
-            st = self._buffer.state_at(now, now) if last_t is None or now > last_t else None
-            state = st.state if st is not None and st.state is not None and st.state.has_position else None
+            state = placed(now, now) if last_t is None or now > last_t else None
             if state is None:
                 t_cap = self._buffer.newest_common_time_s()
                 if t_cap is not None and now - t_cap <= self._stale_s and (last_t is None or t_cap > last_t):
-                    st = self._buffer.state_at(t_cap, now)
-                    state = st.state if st.state is not None and st.state.has_position else None
+                    state = placed(t_cap, now)
             if state is not None:
                 t_flight = self._flight_time(state.boot_ms)
                 pose = self._pose(state)

@@ -199,7 +199,7 @@ def test_the_simulated_camera_films_at_its_own_rate_not_at_the_position_telemetr
     """A camera films on its clock: each frame's pose is telemetry's at that instant (position,
     at 10 Hz, extrapolated up to the buffer's bound), not the newest instant attitude and
     position both reached, which came in pairs a few ms apart once per position sample (the
-    demo filmed at about 14 fps in bursts; half its frame intervals were under 23 ms or over 80)."""
+    demo filmed at about 14 fps in bursts: a quarter of its frame intervals under 23 ms, half over 80)."""
     f = read_flight(live_flight, [S.IMAGE, S.POSITION])
     t_img = np.array([t for t, _ in f.topic(S.IMAGE)], float) / 1e9
     t_pos = np.array([t for t, _ in f.topic(S.POSITION)], float) / 1e9
