@@ -99,6 +99,26 @@ def test_a_lost_target_is_looked_for_where_its_ground_went_and_within_its_reach(
     assert lt.reachable(np.array([420, 100, 20, 10.0]), cfg) and not lt.reachable(np.array([520, 100, 20, 10.0]), cfg)
 
 
+def test_a_lost_target_carried_far_off_the_image_keeps_a_cars_size_and_past_the_horizon_is_nowhere() -> None:
+    # A frame-to-frame homography with perspective: it sends the line y = -2500 to infinity.
+    # Far above the image its derivative is large, and compounded frame after frame it would
+    # blow the lost car's box up until every detection in the image lay "within reach".
+    cfg = ReacquireConfig(reach_base_boxes=2.0, max_speed_boxes_s=3.0)
+    h = np.array([[1, 0, 0], [0, 1, 0], [0, 4e-4, 1.0]])
+    lt = LostTarget(model=None, lost_t_ns=0, xywh_px=np.array([300.0, -410, 20, 20]),
+                    velocity_px_s=np.array([0.0, -50]))  # left through the top
+    for _ in range(5):
+        lt.carry(h, 0.04, (640, 480))
+    assert not lt.beyond_horizon
+    assert np.all(lt.xywh_px[2:] < 25), lt.xywh_px  # the ground's stretch at the image's edge
+    assert not lt.reachable(np.array([300, 240, 20, 20.0]), cfg)  # a car in the image is not it
+    for _ in range(3):  # its centre crosses the line sent to infinity: mapped onto the far side
+        lt.carry(h, 0.04, (640, 480))
+    assert lt.beyond_horizon
+    assert not lt.reachable(lt.xywh_px.copy(), cfg)  # not even where it was carried to
+    assert not any(lt.reachable(np.array([x, y, 20, 20.0]), cfg) for x in (0, 300, 620) for y in (0, 240, 460))
+
+
 def test_a_track_living_on_searches_between_rare_detections_is_dropped_not_lost() -> None:
     cfg = TrackerConfig(confirm_hits=1, window_frames=1, min_detected_share=0.2, share_window_frames=20,
                         max_undetected_s=10.0)

@@ -43,7 +43,7 @@ import numpy as np
 
 from tracking.learning.cascade import LearnReport, TargetModel
 from tracking.geometry import apply_homography, moves_against
-from tracking.kalman import carry_with_jacobian
+from tracking.kalman import homography_jacobian
 from tracking.learning.config import LearningConfig, ReacquireConfig
 from tracking.learning.experts import iou_with, should_learn
 from tracking.learning.patches import PreparedFrame, prepare
@@ -66,14 +66,26 @@ class LostTarget:
     velocity_px_s: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(2))
     unseen_s: float = 0.0
     moved_px: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(2))  # velocity x time
+    # Carried past the homography's horizon (the line it sends to infinity): where it is, is lost.
+    beyond_horizon: bool = False
 
-    def carry(self, h: np.ndarray | None, dt_s: float) -> None:
+    def carry(self, h: np.ndarray | None, dt_s: float, image_wh_px: tuple[int, int] | None = None) -> None:
+        """Into the next frame: the centre by ``h``; size, velocity and travel by ``h``'s
+        derivative at the image point nearest the centre (given ``image_wh_px``). Far outside
+        the image a frame-to-frame estimate says nothing of how the ground stretches: there its
+        derivative, compounded frame after frame, blew a lost car's 12 px box up to 1660 px
+        (truck4: off the bottom for 10 s), within reach of every detection."""
         self.unseen_s += dt_s
-        if h is not None:
+        if h is not None and not self.beyond_horizon:
             c = self.xywh_px[:2] + self.xywh_px[2:] / 2
-            x, _, j = carry_with_jacobian(np.r_[c, self.velocity_px_s], np.zeros((4, 4)), h)  # one mapping of c
+            if float(h[2, :2] @ c + h[2, 2]) <= 0:
+                self.beyond_horizon = True  # mapped through infinity onto the far side
+                return
+            q = apply_homography(h, c[None])[0]
+            at = c if image_wh_px is None else np.clip(c, 0.0, np.asarray(image_wh_px, float) - 1.0)
+            j = homography_jacobian(h, at)
             wh = self.xywh_px[2:] * np.linalg.norm(j, axis=0)
-            self.xywh_px, self.velocity_px_s = np.concatenate([x[:2] - wh / 2, wh]), x[2:]
+            self.xywh_px, self.velocity_px_s = np.concatenate([q - wh / 2, wh]), j @ self.velocity_px_s
             self.moved_px = j @ self.moved_px
         self.moved_px = self.moved_px + self.velocity_px_s * dt_s
 
@@ -104,6 +116,8 @@ class LostTarget:
         """Could the target have moved from where it was lost to ``box_xywh_px`` by now? The
         distance counts from the nearer of its carried box and that box moved on at its last
         velocity."""
+        if self.beyond_horizon:
+            return False
         b = np.asarray(box_xywh_px, float).reshape(4)
         size = max(float(np.max(self.xywh_px[2:])), float(np.max(b[2:])), 1.0)
         c = self.xywh_px[:2] + self.xywh_px[2:] / 2
@@ -148,7 +162,7 @@ class ModelPool:
         # Each once: a scan's restoration is both on probation and a heritage.
         for lt in {id(lt): lt for lt in (*self.lost.values(), *self._probation.values(),
                                          *self._heritage.values())}.values():
-            lt.carry(h_prev_to_cur, dt_s)
+            lt.carry(h_prev_to_cur, dt_s, lt.model.image_wh_px)
 
     def _rng(self, track_id: int) -> np.random.Generator:
         return np.random.default_rng([self.config.seed, int(track_id)])
