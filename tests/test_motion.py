@@ -15,6 +15,7 @@ from tracking.motion import (
     HomographyPrior,
     MotionStatus,
     PriorUse,
+    corner_cap,
     detect_corners,
     estimate_motion,
     mean_displacement_px,
@@ -133,6 +134,19 @@ def test_corners_are_bucketed_and_capped() -> None:
     cfg = MotionConfig(cell_px=16, max_features=100000)
     pts = detect_corners(g, cfg)
     assert len(pts) > 0.8 * (W // 16) * (H_PX // 16)
+
+
+def test_a_larger_image_is_covered_by_corners_as_densely() -> None:
+    big = texture(np.random.default_rng(5), 720, 1280)
+    assert corner_cap(CFG, 1280, 720) == 3000 and corner_cap(CFG, 320, 240) == CFG.max_features
+    n_big = len(detect_corners(big, CFG))
+    assert 2 * CFG.max_features < n_big <= 3000
+    n_vga = len(detect_corners(np.ascontiguousarray(big[:480, :640]), CFG))
+    assert n_vga == CFG.max_features  # the same texture on a third of the area: the base cap
+    fixed = MotionConfig(max_features_area_px=None)
+    assert len(detect_corners(big, fixed)) == fixed.max_features
+    with pytest.raises(ValueError, match="max_features_area_px"):
+        MotionConfig(max_features_area_px=0)
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2, 3])

@@ -51,6 +51,12 @@ class MotionConfig:
     per_cell: int = 1
     # Cap on corners (best-per-cell first): bounds the worst-case time, thins coverage beyond it.
     max_features: int = 1000
+    # Image area (px) max_features is for: a larger image gets the cap scaled by its area, the
+    # same density of corners (3000 at 1280x720), a smaller one keeps max_features. None: the
+    # same cap at any size. truck4 (1280x720) with 1000: 1 corner per 9 cells, none on its
+    # truck's bland body, boxes on the cab (IoU ~0.4); bench.detect's coverage 45.7% -> 53.8%,
+    # motion 19.8 -> 24.9 ms per frame there.
+    max_features_area_px: int | None = 640 * 480
     # LK window: larger tolerates blur and larger residual motion, but smears object boundaries.
     lk_win_px: int = 9
     # LK pyramid levels above the base: more follows faster pans, but small cars vanish up top.
@@ -92,6 +98,8 @@ class MotionConfig:
     def __post_init__(self) -> None:
         _positive(self, "fast_threshold", "cell_px", "per_cell", "max_features", "lk_max_iter",
                   "fb_max_px", "k_sigma", "prior_max_disagreement_px")
+        _require(self, "max_features_area_px", self.max_features_area_px is None
+                 or (isinstance(self.max_features_area_px, int) and self.max_features_area_px > 0), "an int > 0 or None")
         _require(self, "lk_win_px", self.lk_win_px >= 3 and self.lk_win_px % 2 == 1, "an odd int >= 3")
         _require(self, "lk_max_level", self.lk_max_level >= 0, ">= 0")
         _require(self, "lk_seeded_max_level", self.lk_seeded_max_level >= 0, ">= 0")

@@ -43,6 +43,7 @@ __all__ = [
     "PriorUse",
     "HomographyPrior",
     "to_grey",
+    "corner_cap",
     "detect_corners",
     "track_corners",
     "robust_sigma",
@@ -120,6 +121,14 @@ def _structure_tensor_at(
     return lam_min, ratio, np.column_stack([np.cos(theta), np.sin(theta)])
 
 
+def corner_cap(config: MotionConfig, width_px: int, height_px: int) -> int:
+    """Most corners kept in a ``width_px`` x ``height_px`` image: ``max_features``, scaled up
+    by the area beyond ``max_features_area_px`` so a larger image is covered as densely."""
+    if config.max_features_area_px is None:
+        return config.max_features
+    return max(config.max_features, int(config.max_features * width_px * height_px / config.max_features_area_px))
+
+
 def _select_corners(grey: np.ndarray, config: MotionConfig) -> tuple[np.ndarray, np.ndarray]:
     """:func:`detect_corners` plus each corner's structure (n, 3): the unit direction of λmax
     and λmin/λmax (``MotionEstimate.structure``)."""
@@ -136,8 +145,9 @@ def _select_corners(grey: np.ndarray, config: MotionConfig) -> tuple[np.ndarray,
     rank = np.arange(len(c)) - np.repeat(starts, np.diff(np.r_[starts, len(c)]))
     sel = rank < config.per_cell
     keep = order[sel]
-    if len(keep) > config.max_features:
-        keep = keep[np.lexsort((-strength[keep], rank[sel]))[: config.max_features]]
+    cap = corner_cap(config, grey.shape[1], grey.shape[0])
+    if len(keep) > cap:
+        keep = keep[np.lexsort((-strength[keep], rank[sel]))[:cap]]
     return np.ascontiguousarray(pts[keep]), np.column_stack([normal, ratio])[keep]
 
 
@@ -153,7 +163,8 @@ def detect_corners(grey: np.ndarray, config: MotionConfig) -> np.ndarray:
     Keeps the ``per_cell`` strongest (Shi-Tomasi λmin, what LK's accuracy depends on, rather
     than FAST's contrast score) per ``cell_px`` square so that strong texture does not starve
     bland areas (LMedS needs the background to dominate) while each small vehicle still gets a
-    few corners. Over ``max_features``, cell winners go before runners-up and strong before weak.
+    few corners. Over the cap (:func:`corner_cap`), cell winners go before runners-up and strong
+    before weak.
     """
     return _select_corners(grey, config)[0]
 
