@@ -110,10 +110,12 @@ def test_three_look_alike_cars_in_a_queue_keep_their_ids_through_stale_merged_bl
     track beside its coasting one, which is dropped as the duplicate (an ID switch at frame 81).
     That premise holds where the carried blob stays behind with the ground
     (``DetectConfig.carry_flow`` off); carried on by its flow, it keeps up with the pair and no
-    longer costs car 4 its ID either way: the defaults keep all three."""
+    longer costs car 4 its ID either way: the defaults keep all three. (The premise also needs
+    the duplicate rule that keeps the detected track, ``TrackerConfig.duplicate_keeps_whole``
+    off: with the larger kept, car 4 keeps its ID with Merge first too.)"""
     own = PipelineConfig()
     static = replace(own, detect=replace(own.detect, carry_flow=False))
-    merge_first = replace(static, tracker=replace(own.tracker, association=replace(
+    merge_first = replace(static, tracker=replace(own.tracker, duplicate_keeps_whole=False, association=replace(
         own.tracker.association, merge_takes_own=False)))
     (rows, rows_static, rows_before), gt = _fly_each(scenarios.build("occlusion", seed=0, n_frames=149),
                                                       (own, static, merge_first))

@@ -85,6 +85,19 @@ def test_a_searched_sliver_inside_a_detected_track_is_dropped_as_a_duplicate() -
     assert len(trk2.update(_dets((100, 100, 40, 20), (145, 100, 40, 20)), np.eye(3), 0.04, (640, 480))) == 2
 
 
+@pytest.mark.parametrize("outer, kept", [((96, 98, 30, 16), 2), ((90, 95, 40, 24), 1)])
+def test_of_two_tracks_one_inside_the_other_the_whole_vehicle_stays_unless_its_box_holds_several(outer, kept) -> None:
+    """A car (track 1, older) whose box lies inside a truck's (track 2): a vehicle passing
+    another, or a sliver on it. Twice its area (within association's resize bound of 2.5), the
+    outer box is one vehicle, whose track stays (truck4: a white car passing the truck took its
+    track over); four times its area, the outer box is a merge of several, and the older stays."""
+    trk = Tracker(TrackerConfig(confirm_hits=1, window_frames=1), ids=itertools.count(1))
+    for _ in range(2):  # both born in the first frame; duplicates are judged from the next
+        out = trk.update(_dets((100, 100, 20, 12), outer), np.eye(3), 0.04, (640, 480))
+    assert [t.id for t in out] == [kept]
+    assert [t.id for t in trk.dropped] == [3 - kept] and trk.removed == ()
+
+
 def test_a_lost_target_is_looked_for_where_its_ground_went_and_within_its_reach() -> None:
     cfg = ReacquireConfig(reach_base_boxes=2.0, max_speed_boxes_s=3.0)
     lt = LostTarget(model=None, lost_t_ns=0, xywh_px=np.array([-30.0, 100, 20, 10]))  # left through the left edge

@@ -437,6 +437,7 @@ def test_bad_dt_is_refused() -> None:
     (TrackerConfig, "heading_min_speed_px", float("inf"), "a finite number >= 0"),
     (TrackerConfig, "contain_fragments", 1, "a bool"),
     (TrackerConfig, "contain_resize", 1, "a bool"),
+    (TrackerConfig, "duplicate_keeps_whole", 1, "a bool"),
     (TrackerConfig, "unseen_grace_frames", -1, "an int >= 0"),
     (TrackerConfig, "search_exclusive_iou", 0.0, "None or in (0, 1]"),
     (TrackerConfig, "search_exclusive_iou", 1.5, "None or in (0, 1]"),

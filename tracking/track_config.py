@@ -197,9 +197,19 @@ class TrackerConfig:
     # (Split) case: MOTA 10.33; only the growing (Merge) case: 10.54.
     contain_resize: bool = True
     # Two confirmed tracks whose overlap covers this share of the smaller box are one target:
-    # the one a detection measured (else the older) stays, the other is dropped (not lost).
+    # the larger stays if it is at most association.resize_max_area_ratio times the smaller (a
+    # vehicle, with a sliver of it or one passing it inside), else (a merge of several) the
+    # one a detection measured, then the older; the other is dropped (not lost). Detected first
+    # regardless of size, truck4 lost its truck to a white car passing it (full system recall
+    # 0.10 against 1.00, mean IoU 0.48 against 0.70); 20 simulated runs (seeds 0-3): MOTA summed
+    # 10.72 -> 10.84 (occlusion +0.13), IDF1 12.94 -> 12.95, look-alike switches 175 -> 181
+    # (busy seed 3, 27 -> 33; pan-convoy and occlusion unchanged). Larger first at any ratio:
+    # occlusion's merged-blob tracks dropped the cars inside them (MOTA 10.73, switches 179).
     # Lower merges neighbours in a tight convoy; > 1 disables (the paper has no such rule).
     duplicate_containment: float = 0.7
+    # False: of two duplicates the one a detection measured stays, then the older, whatever
+    # their sizes (the rule before the larger-stays one above).
+    duplicate_keeps_whole: bool = True
     # A search's find (the cascade's, or median flow's) overlapping another confirmed track's
     # predicted box by at least this IoU is refused and the track coasts: it found the other
     # track's vehicle, a look-alike passing close, and taking it would make the two duplicates
@@ -234,6 +244,7 @@ class TrackerConfig:
                  and self.max_coast_frames >= 1, "an int >= 1")
         _require(self, "unseen_grace_frames", isinstance(self.unseen_grace_frames, int)
                  and not isinstance(self.unseen_grace_frames, bool) and self.unseen_grace_frames >= 0, "an int >= 0")
+        _require(self, "duplicate_keeps_whole", isinstance(self.duplicate_keeps_whole, bool), "a bool")
         _require(self, "duplicate_containment", _finite(self.duplicate_containment) and self.duplicate_containment > 0,
                  "a finite number > 0 (> 1 disables)")
         _require(self, "contain_fragments", isinstance(self.contain_fragments, bool), "a bool")

@@ -164,11 +164,15 @@ def _outside(xywh_px: np.ndarray, image_size: tuple[int, int], margin_px: float)
 _MEASURING = (TrackAction.CORRECT, TrackAction.RESIZE, TrackAction.SPLIT, TrackAction.NEAR)
 
 
-def _drop_duplicates(entries: list[_Entry], containment: float) -> tuple[list[_Entry], list[_Entry]]:
+def _drop_duplicates(entries: list[_Entry], containment: float,
+                     whole_max_area_ratio: float) -> tuple[list[_Entry], list[_Entry]]:
     """Split confirmed/coasting tracks into kept ones and duplicates: of two whose overlap
-    covers ``containment`` of the smaller box, the one measured by a detection this frame
-    wins, then the older (lower ID). A search can lock onto part of a car that another track
-    follows; the sliver would otherwise live on as long as the cascade finds it."""
+    covers ``containment`` of the smaller box, the larger stays where it is at most
+    ``whole_max_area_ratio`` times the smaller (a search can lock onto part of a car another
+    track follows, and a vehicle passing another is briefly inside its box: the sliver, or the
+    one seen through, goes); a larger box than that holds several vehicles (a merge), so there,
+    and between equal sizes, the one measured by a detection this frame wins, then the older
+    (lower ID). A ratio of 1: detected, then older, at any size."""
     if containment > 1 or len(entries) < 2:
         return entries, []
     idx = [i for i, e in enumerate(entries) if e.state is not TrackState.TENTATIVE]
@@ -179,13 +183,18 @@ def _drop_duplicates(entries: list[_Entry], containment: float) -> tuple[list[_E
     area = np.maximum(boxes[:, 2] * boxes[:, 3], 1e-9)
     cover = inter / np.minimum(area[:, None], area[None, :])
     rank = sorted(range(len(idx)), key=lambda k: (not _detected(entries[idx[k]]), entries[idx[k]].id))
+
+    def loser(a: int, b: int) -> int:  # a ranks before b
+        small, big = (a, b) if area[a] < area[b] else (b, a)
+        return small if area[small] < area[big] <= whole_max_area_ratio * area[small] else b
+
     dropped: set[int] = set()
     for a_pos, a in enumerate(rank):
-        if a in dropped:
-            continue
         for b in rank[a_pos + 1:]:
+            if a in dropped:
+                break
             if b not in dropped and cover[a, b] >= containment:
-                dropped.add(b)
+                dropped.add(loser(a, b))
     gone = {idx[k] for k in dropped}
     return [e for i, e in enumerate(entries) if i not in gone], [e for i, e in enumerate(entries) if i in gone]
 
@@ -333,7 +342,8 @@ class Tracker:
                 (dropped if rare else removed).append(e)
             else:
                 live.append(e)
-        live, dup = _drop_duplicates(live, cfg.duplicate_containment)
+        live, dup = _drop_duplicates(live, cfg.duplicate_containment,
+                                     cfg.association.resize_max_area_ratio if cfg.duplicate_keeps_whole else 1.0)
         for e in dup:
             e.state = TrackState.REMOVED
         dropped += dup
