@@ -29,8 +29,8 @@ stood on went) and the reach grows at ``max_speed_boxes_s`` box lengths per seco
 This is what keeps a look-alike that just left through the top from claiming a car in the
 middle of the image. Its size follows the ground's stretch at the nearest image point (far
 outside, an estimated homography's is meaningless), and one carried past the homography's
-horizon is nowhere any more. A lost target is carried on at the track's travel velocity; one lost
-again before its restored track had one keeps the velocity it was lost with the first time.
+horizon is nowhere any more. A lost target is carried on at the track's travel velocity; one
+lost again before its restored track had one keeps the velocity it was lost with the first time.
 
 Nothing learns from a search result, a coasting track or a lost target (no learning while a
 target is unseen). Each target's random generator is seeded from (config seed, track id).
