@@ -11,7 +11,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from tracking.config import DetectConfig
-from tracking.detect import (CandidateSet, carry_boxes, cluster_outliers, detect_moving, refine_box, refine_boxes,
+from tracking.detect import (CandidateSet, carry_boxes, cluster_outliers, dbscan_labels, detect_moving, refine_box, refine_boxes,
                              shadow_at, shadow_maps, shadow_pixels, update_persistence)
 from tracking.geometry import iou_matrix
 from tracking.types import Detections
@@ -80,6 +80,33 @@ def test_flow_weight_splits_neighbours_moving_apart() -> None:
 def test_no_points_no_detections() -> None:
     d = cluster_outliers(np.zeros((0, 2)), np.zeros((0, 2)), CFG, SIZE)
     assert len(d) == 0 and d.xywh_px.shape == (0, 4)
+
+
+@settings(max_examples=150, deadline=None)
+@given(
+    pts=st.lists(st.tuples(st.floats(0, 640), st.floats(0, 480), st.floats(-10, 10), st.floats(-10, 10)), max_size=120),
+    eps=st.floats(1, 80),
+    min_samples=st.integers(1, 6),
+    grid=st.booleans(),
+)
+def test_dbscan_labels_are_scikit_learns(pts: list[tuple[float, ...]], eps: float, min_samples: int, grid: bool) -> None:
+    """The fast path gives the estimator's labels, also where points lie exactly ``eps`` apart
+    (a 10 px grid with eps a multiple of 10: the radius is inclusive in both)."""
+    from sklearn.cluster import DBSCAN
+
+    x = np.array(pts, float).reshape(-1, 4)
+    if grid:
+        x, eps = np.round(x / 10) * 10, float(np.ceil(eps / 10) * 10)
+    labels = dbscan_labels(x, eps, min_samples)
+    assert labels.dtype == np.intp and labels.shape == (len(x),)
+    if len(x):
+        assert np.array_equal(labels, DBSCAN(eps=eps, min_samples=min_samples).fit_predict(x))
+
+
+def test_dbscan_labels_of_two_blobs_and_a_stray() -> None:
+    x = np.array([[0, 0], [3, 0], [0, 3], [100, 100], [103, 100], [100, 103], [50, 50]], float)
+    assert dbscan_labels(x, 5.0, 3).tolist() == [0, 0, 0, 1, 1, 1, -1]
+    assert dbscan_labels(np.zeros((0, 2)), 5.0, 3).shape == (0,)
 
 
 @settings(max_examples=60, deadline=None)

@@ -33,7 +33,13 @@ import cv2
 import numpy as np
 import scipy.sparse
 import sklearn
+from scipy.spatial import cKDTree
 from sklearn.cluster import DBSCAN
+
+try:  # DBSCAN's own clustering, without the estimator's per-call input checks (see dbscan_labels)
+    from sklearn.cluster._dbscan_inner import dbscan_inner as _dbscan_inner
+except ImportError:  # a scikit-learn that moved it: the estimator, slower on small sets
+    _dbscan_inner = None
 
 from tracking.config import DetectConfig
 from tracking.geometry import apply_homography
@@ -46,6 +52,7 @@ __all__ = [
     "shadow_pixels",
     "shadow_at",
     "cluster_outliers",
+    "dbscan_labels",
     "detect_moving",
     "Candidate",
     "CandidateSet",
@@ -798,6 +805,35 @@ def _drop_sliding(labels: np.ndarray, flow: np.ndarray, structure: np.ndarray, c
     return np.where(clustered, new_id[np.maximum(labels, 0)], -1)
 
 
+def dbscan_labels(x: np.ndarray, eps: float, min_samples: int) -> np.ndarray:
+    """scikit-learn's DBSCAN labels of the rows of ``x`` (Euclidean), -1 for noise.
+
+    The same labels as ``DBSCAN(eps, min_samples).fit_predict(x)`` (tests/test_detect.py checks
+    it): neighbourhoods within ``eps`` (inclusive) from scipy's k-d tree, then scikit-learn's own
+    clustering pass (``dbscan_inner``). Labels do not depend on the order of each neighbourhood:
+    clusters are grown one after another from their lowest-index core point. The estimator
+    itself spends ~0.9 ms a call validating its input and dispatching a one-job joblib pool,
+    which is ~30 times the clustering of the few dozen corners of a frame (a tenth of the
+    motion + detection budget). Without ``dbscan_inner`` (a scikit-learn that moved it), the
+    estimator: a k-d tree, not brute force, whose radius search runs on an OpenMP pool whose
+    waiting threads cost ~10 ms per call on a loaded CPU.
+    """
+    x = np.ascontiguousarray(x, float)
+    if len(x) == 0:
+        return np.zeros(0, np.intp)
+    if _dbscan_inner is None:
+        with sklearn.config_context(assume_finite=True, skip_parameter_validation=True):
+            return DBSCAN(eps=eps, min_samples=min_samples, algorithm="kd_tree").fit_predict(x)
+    found = cKDTree(x).query_ball_point(x, eps)
+    neighbourhoods = np.empty(len(x), object)
+    for i, members in enumerate(found):
+        neighbourhoods[i] = np.asarray(members, np.intp)
+    core = np.fromiter((len(m) >= min_samples for m in found), np.uint8, len(found))
+    labels = np.full(len(x), -1, np.intp)
+    _dbscan_inner(core, neighbourhoods, labels)
+    return labels
+
+
 def cluster_outliers(
     points_px: np.ndarray,
     flow_px: np.ndarray,
@@ -834,11 +870,7 @@ def cluster_outliers(
     if len(pts) < config.min_points:
         return _empty()
     feats = pts if config.flow_weight == 0 else np.hstack([pts, config.flow_weight * flow])
-    # A k-d tree, not brute force: sklearn's brute-force radius search runs on an OpenMP pool whose
-    # waiting threads cost ~10 ms per call on a loaded CPU. No re-validation: with a few hundred
-    # points sklearn's checks would dominate.
-    with sklearn.config_context(assume_finite=True, skip_parameter_validation=True):
-        labels = DBSCAN(eps=config.eps_px, min_samples=config.min_points, algorithm="kd_tree").fit_predict(feats)
+    labels = dbscan_labels(feats, config.eps_px, config.min_points)
     if frames is not None and config.merge_fragments:
         labels = _merge_fragments(labels, pts, flow, frames[1], config)
     # A shadow's corners move with its vehicle, so they are outliers of the background like the
