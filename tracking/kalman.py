@@ -176,6 +176,7 @@ class BoxFilter:
         self.kf.H = MEASUREMENT.copy()
         self.kf.R = measurement_noise(config)
         self._r_joint = None if config.flow_var is None else joint_noise(config)  # built once, not per frame
+        self._step: tuple[float, np.ndarray, np.ndarray] | None = None  # (dt_s, F, Q) of the last predict
         self.wh_px = b[2:].copy()
 
     @property
@@ -198,7 +199,11 @@ class BoxFilter:
         return j
 
     def predict(self, dt_s: float) -> None:
-        self.kf.predict(F=transition(dt_s), Q=process_noise(dt_s, self.config))
+        # F and Q depend on dt alone, which a steady source repeats: built again only when it
+        # changes (Q costs more than the prediction itself).
+        if self._step is None or self._step[0] != dt_s:
+            self._step = (dt_s, transition(dt_s), process_noise(dt_s, self.config))
+        self.kf.predict(F=self._step[1], Q=self._step[2])
 
     def correct(self, xywh_px: np.ndarray, update_size: bool = True, velocity_px_s: np.ndarray | None = None) -> None:
         """Correct the centroid from a box; its size too unless it is only a fragment; and the
