@@ -3,8 +3,8 @@ import pytest
 
 from tracking.learning.config import ScannerConfig
 from tracking.learning.patches import prepare
-from tracking.learning.scanner import (build_grid, chunk, expand_box, level_range, n_chunks, nearest_level,
-                                       restrict, window_variance)
+from tracking.learning.scanner import (build_grid, chunk, count_windows, expand_box, level_range, n_chunks,
+                                       nearest_level, restrict, restrict_chunk, window_variance)
 
 CFG = ScannerConfig(k_min=-2, k_max=1, min_window_px=8)
 
@@ -67,6 +67,23 @@ def test_chunks_partition_the_windows():
     assert len(joined) == len(w) and len(np.unique(joined, axis=0)) == len(w)
     with pytest.raises(ValueError):
         chunk(w, n, n)
+
+
+@pytest.mark.parametrize("region", [None, (13.5, 20.2, 41.0, 30.0), (90.0, 70.0, 5.0, 5.0)])
+@pytest.mark.parametrize("levels", [None, range(1, 3), [2]])
+def test_a_chunk_built_alone_is_the_chunk_of_all_windows(region, levels):
+    """What the full-frame scan builds each frame: the same windows, in the same order, with
+    the same levels, as cutting the chunk out of every window of the region; the count too."""
+    g = build_grid((20, 10), (100, 80), CFG)
+    w = restrict(g, region, levels)
+    assert count_windows(g, region, levels) == len(w)
+    for n in (1, 3, 7, len(w) + 2):
+        for k in range(n):
+            part, direct = chunk(w, k, n), restrict_chunk(g, region, levels, k, n)
+            assert np.array_equal(direct.xywh_px, part.xywh_px) and np.array_equal(direct.level, part.level)
+            assert direct.xywh_px.dtype == part.xywh_px.dtype and direct.level.dtype == part.level.dtype
+    with pytest.raises(ValueError):
+        restrict_chunk(g, region, levels, 3, 3)
 
 
 def test_integral_variance_equals_numpy_var():

@@ -36,10 +36,12 @@ from tracking.learning.scanner import (
     WindowGrid,
     build_grid,
     chunk,
+    count_windows,
     expand_box,
     level_range,
     n_chunks,
     restrict,
+    restrict_chunk,
     window_variance,
 )
 
@@ -228,12 +230,11 @@ class TargetModel:
             return w if chunk_k_n is None else chunk(w, *chunk_k_n)
         last = self.last_xywh_px if self.last_xywh_px is not None else np.r_[0, 0, self.grid.base_wh_px]
         levels = level_range(self.grid, (last[2], last[3]), sc.full_levels)
-        w = restrict(self.grid, search_region_xywh_px, levels)
         if chunk_k_n is None:
-            n = n_chunks(len(w), sc.max_full_windows)
+            n = n_chunks(count_windows(self.grid, search_region_xywh_px, levels), sc.max_full_windows)
             chunk_k_n = (self._scan_phase % n, n)
             self._scan_phase = (self._scan_phase + 1) % n
-        return chunk(w, *chunk_k_n)
+        return restrict_chunk(self.grid, search_region_xywh_px, levels, *chunk_k_n)
 
     def detect(self, frame: Frame, predicted_xywh_px: np.ndarray | None = None,
                search_region_xywh_px: np.ndarray | None = None,

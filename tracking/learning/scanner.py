@@ -26,6 +26,8 @@ __all__ = [
     "nearest_level",
     "level_range",
     "restrict",
+    "restrict_chunk",
+    "count_windows",
     "chunk",
     "n_chunks",
     "expand_box",
@@ -132,26 +134,35 @@ def expand_box(xywh_px: np.ndarray | tuple[float, ...], factor: float,
     return np.array([x0, y0, max(0.0, x1 - x0), max(0.0, y1 - y0)])
 
 
-def restrict(grid: WindowGrid, region_xywh_px: np.ndarray | tuple[float, ...] | None = None,
-             levels: range | list[int] | None = None, max_windows: int | None = None) -> Windows:
-    """Windows of ``levels`` (None: all) lying wholly inside the region (None: the whole frame).
-
-    ``max_windows`` caps the result by an even stride over it (coarser sampling everywhere,
-    rather than dropping a part of the region).
-    """
+def _spans(grid: WindowGrid, region_xywh_px: np.ndarray | tuple[float, ...] | None,
+           levels: range | list[int] | None) -> list[tuple[int, np.ndarray, np.ndarray]]:
+    """Per level of ``levels`` with windows wholly inside the region: (level, xs, ys) lattices."""
     if region_xywh_px is None:
         rx0, ry0, rx1, ry1 = 0.0, 0.0, float(grid.image_wh_px[0]), float(grid.image_wh_px[1])
     else:
         x, y, w, h = (float(v) for v in np.asarray(region_xywh_px, float).reshape(4))
         rx0, ry0, rx1, ry1 = x, y, x + w, y + h
-    idx = range(len(grid.levels)) if levels is None else levels
-    boxes, lv_ids = [], []
-    for i in idx:
+    out = []
+    for i in range(len(grid.levels)) if levels is None else levels:
         lv = grid.levels[i]
         xs = lv.xs_px[np.searchsorted(lv.xs_px, rx0, "left"):np.searchsorted(lv.xs_px, rx1 - lv.w_px, "right")]
         ys = lv.ys_px[np.searchsorted(lv.ys_px, ry0, "left"):np.searchsorted(lv.ys_px, ry1 - lv.h_px, "right")]
-        if len(xs) == 0 or len(ys) == 0:
-            continue
+        if len(xs) and len(ys):
+            out.append((i, xs, ys))
+    return out
+
+
+def restrict(grid: WindowGrid, region_xywh_px: np.ndarray | tuple[float, ...] | None = None,
+             levels: range | list[int] | None = None, max_windows: int | None = None) -> Windows:
+    """Windows of ``levels`` (None: all) lying wholly inside the region (None: the whole frame),
+    level by level, each row by row (y, then x).
+
+    ``max_windows`` caps the result by an even stride over it (coarser sampling everywhere,
+    rather than dropping a part of the region).
+    """
+    boxes, lv_ids = [], []
+    for i, xs, ys in _spans(grid, region_xywh_px, levels):
+        lv = grid.levels[i]
         b = np.empty((len(ys), len(xs), 4), np.int32)
         b[..., 0] = xs[None, :]
         b[..., 1] = ys[:, None]
@@ -165,6 +176,33 @@ def restrict(grid: WindowGrid, region_xywh_px: np.ndarray | tuple[float, ...] | 
     if max_windows is not None and len(out) > max_windows:
         out = out.take(np.linspace(0, len(out) - 1, max_windows).round().astype(np.intp))
     return out
+
+
+def count_windows(grid: WindowGrid, region_xywh_px: np.ndarray | tuple[float, ...] | None = None,
+                  levels: range | list[int] | None = None) -> int:
+    """``len(restrict(grid, region_xywh_px, levels))``, without building the windows."""
+    return sum(len(xs) * len(ys) for _, xs, ys in _spans(grid, region_xywh_px, levels))
+
+
+def restrict_chunk(grid: WindowGrid, region_xywh_px: np.ndarray | tuple[float, ...] | None,
+                   levels: range | list[int] | None, k: int, n_chunks_total: int) -> Windows:
+    """``chunk(restrict(grid, region_xywh_px, levels), k, n_chunks_total)``, building only that
+    chunk's windows: a whole frame holds ~100 times more windows than a full-frame scan's
+    chunk, and making them all each frame cost more than scanning the chunk."""
+    if n_chunks_total < 1 or not 0 <= k < n_chunks_total:
+        raise ValueError(f"restrict_chunk: need 0 <= k < n_chunks, got k={k}, n_chunks={n_chunks_total}")
+    spans = _spans(grid, region_xywh_px, levels)
+    starts = np.cumsum([0] + [len(xs) * len(ys) for _, xs, ys in spans])
+    g = np.arange(k, starts[-1], n_chunks_total)  # indices into what restrict would return
+    out = np.empty((len(g), 4), np.int32)
+    lv_ids = np.empty(len(g), np.int16)
+    cut = np.searchsorted(g, starts)
+    for (i, xs, ys), a, b, s0 in zip(spans, cut[:-1], cut[1:], starts[:-1]):
+        yi, xi = np.divmod(g[a:b] - s0, len(xs))
+        out[a:b, 0], out[a:b, 1] = xs[xi], ys[yi]
+        out[a:b, 2], out[a:b, 3] = grid.levels[i].w_px, grid.levels[i].h_px
+        lv_ids[a:b] = i
+    return Windows(out, lv_ids)
 
 
 def n_chunks(n_windows: int, max_per_chunk: int) -> int:
