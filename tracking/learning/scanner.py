@@ -187,8 +187,8 @@ def count_windows(grid: WindowGrid, region_xywh_px: np.ndarray | tuple[float, ..
 def restrict_chunk(grid: WindowGrid, region_xywh_px: np.ndarray | tuple[float, ...] | None,
                    levels: range | list[int] | None, k: int, n_chunks_total: int) -> Windows:
     """``chunk(restrict(grid, region_xywh_px, levels), k, n_chunks_total)``, building only that
-    chunk's windows: a whole frame holds ~100 times more windows than a full-frame scan's
-    chunk, and making them all each frame cost more than scanning the chunk."""
+    chunk's windows: for a car (20x10 px at 640x480) the frame holds ~440k windows on three
+    levels, 73 chunks of 6000, and making them all each frame cost more than scanning the chunk."""
     if n_chunks_total < 1 or not 0 <= k < n_chunks_total:
         raise ValueError(f"restrict_chunk: need 0 <= k < n_chunks, got k={k}, n_chunks={n_chunks_total}")
     spans = _spans(grid, region_xywh_px, levels)
