@@ -178,6 +178,40 @@ def test_a_track_inside_a_merged_blob_takes_its_cars_own_detection(takes_own: bo
         assert b.det_status.tolist() == [DetStatus.SUPPRESSED, DetStatus.SUPPRESSED]
 
 
+@pytest.mark.parametrize("ahead_only", [True, False])
+def test_a_track_in_a_convoys_merged_blob_does_not_take_the_car_behind(ahead_only: bool) -> None:
+    """pan-convoy seed 1, frame 178 (boxes as traced, cars driving left): car B's blob merged
+    with the car ahead (track A, detected on its own too); the car behind B is detected 1.9 of
+    B's sizes away, inside the near gate, clear of the blob. With ``merge_near_ahead`` B stays
+    in the Merge and the car behind stays new; without, B takes it (the look-alike swap seen
+    there). Unknown headings refuse it too: clear of the blob, nothing says it is ahead."""
+    trks = [(481, 219, 29, 9), (534, 217, 29, 9)]
+    dets_ = [(490, 217, 80, 11), (482, 219, 28, 9), (591, 215, 26, 11)]
+    cfg = AssociationConfig(merge_near_ahead=ahead_only)
+    left = np.array([[-56.0, 3.0], [-56.0, 2.0]])
+    for heading in (left, None):
+        a = associate(np.array(dets_, float), np.array(trks, float), cfg, heading=heading)
+        assert a.track_action[0] == TrackAction.CORRECT and a.track_det[0] == 1
+        assert a.flags[1, 0] == Flag.MERGE
+        if ahead_only:
+            assert a.track_action[1] == TrackAction.MERGE and a.track_det[1] == 0 and a.new_dets.tolist() == [2]
+        else:
+            assert a.track_action[1] == TrackAction.NEAR and a.track_det[1] == 2 and a.new_dets.size == 0
+
+
+def test_a_track_in_a_merged_blob_takes_its_car_coming_out_ahead() -> None:
+    """occlusion seed 1, frame 229 (boxes as traced): car 1's track, held back inside another
+    car's blob while car 1 drove under an occluder, and car 1's front emerging 1.9 track sizes
+    ahead, clear of that blob. Heading right, the track takes it; were it heading left, the
+    detection would lie behind it and stay new."""
+    trks = [(183, 300, 34, 9)]
+    dets_ = np.array([(181, 299, 41, 34), (257, 299, 16, 17)], float)
+    right = associate(dets_, np.array(trks, float), AssociationConfig(), heading=np.array([[80.0, -20.0]]))
+    assert right.track_action.tolist() == [TrackAction.NEAR] and right.track_det.tolist() == [1]
+    left = associate(dets_, np.array(trks, float), AssociationConfig(), heading=np.array([[-80.0, 20.0]]))
+    assert left.track_action.tolist() == [TrackAction.MERGE] and left.new_dets.tolist() == [1]
+
+
 def test_two_cars_merged_with_nothing_of_their_own_both_stay_in_the_merge() -> None:
     a = run([(0, 0, 80, 30), (300, 300, 20, 20)], [(0, 0, 40, 20), (40, 10, 40, 20)])
     assert a.track_action.tolist() == [TrackAction.MERGE, TrackAction.MERGE] and a.new_dets.tolist() == [1]

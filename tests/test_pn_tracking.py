@@ -161,3 +161,26 @@ def test_track_then_learn_is_step_and_a_scan_recapture_shows_next_frame() -> Non
     assert scan_found, "the scan re-captured nothing: the premise of the test"
     for k, tid in scan_found:
         assert tid not in ids_at[k] and (k + 1 >= len(ids_at) or tid in ids_at[k + 1]), (k, tid)
+
+
+def test_a_convoy_car_merged_with_the_one_ahead_does_not_take_the_id_of_the_car_behind() -> None:
+    """pan-convoy (seed 1) to frame 191: cars 7 and 8, look-alikes two car lengths apart in a
+    convoy driving left. At frame 178 car 7's blob merges with the car's ahead; its track, left
+    in the Merge, took the nearest new detection within the near gate: car 8's, behind it, and
+    the two swapped IDs by frame 187. With ``AssociationConfig.merge_near_ahead`` (a detection
+    clear of the blob only ahead of the track) both keep their IDs; the premise is checked
+    without it."""
+    own = PipelineConfig()
+    any_near = replace(own, tracker=replace(own.tracker, association=replace(own.tracker.association,
+                                                                             merge_near_ahead=False)))
+    (rows, rows_before), gt = _fly_each(scenarios.build("pan-convoy", seed=1, n_frames=192), (own, any_near))
+    span = range(150, 192)
+    for vid in (7, 8):
+        ids, n_seen = _ids_on(vid, rows, gt, span)
+        # Car 8 enters the view at the right border within the span (14 of 21 frames covered),
+        # car 7's box lags it while coasting in the merged blob (23 of 29).
+        assert len(ids) >= 0.6 * n_seen, f"vehicle {vid} covered in only {len(ids)}/{n_seen} frames"
+        assert len(set(ids)) == 1, f"vehicle {vid} changed ID: {ids}"
+        assert _ids_on(vid, rows, gt, range(187, 192))[0], f"vehicle {vid} not tracked after the merge"
+    before = [set(_ids_on(vid, rows_before, gt, span)[0]) for vid in (7, 8)]
+    assert any(len(s) > 1 for s in before), before  # the premise: any near detection swaps them

@@ -31,7 +31,9 @@ detection, in this order (each step sees only what the earlier ones left free):
    a track left in a Merge competes here too: its car was also detected on its own beside the
    blob it lies in, and that detection is its (the blob is another car's, or a merged blob
    the persistency rule carried over from an earlier frame); left new, it would be born again
-   beside its own track, or claimed by a lost look-alike. ``associate``'s ``near_ok`` leaves
+   beside its own track, or claimed by a lost look-alike. With ``merge_near_ahead`` such a
+   track takes a detection clear of the blob it lies in only ahead of it along its
+   ``heading``: behind it, in a convoy, is the next car. ``associate``'s ``near_ok`` leaves
    some tracks out of this step (the tracker's scan restorations on probation).
 6. Weak: NA for the track; for the detection, NA too unless ``weak_blocks_birth``.
 7. What is left is NA: a new candidate.
@@ -116,11 +118,36 @@ def _greedy(score: np.ndarray, valid: np.ndarray) -> list[tuple[int, int]]:
     return pairs
 
 
+def _behind_merge(action: np.ndarray, track_det: np.ndarray, d: np.ndarray, ct: np.ndarray, cd: np.ndarray,
+                  heading: np.ndarray | None) -> np.ndarray:
+    """(tracks, dets): the detections a track left in a Merge may not take as near ones: those
+    clear of the blob it lies in and not ahead of it along its ``heading`` (all clear of the
+    blob where the heading is unknown)."""
+    out = np.zeros((len(ct), len(cd)), bool)
+    rows = np.flatnonzero(action == TrackAction.MERGE)
+    if len(rows) == 0:
+        return out
+    blob = d[track_det[rows]]
+    clear = ((d[None, :, 0] >= blob[:, None, 0] + blob[:, None, 2]) | (blob[:, None, 0] >= d[None, :, 0] + d[None, :, 2])
+             | (d[None, :, 1] >= blob[:, None, 1] + blob[:, None, 3]) | (blob[:, None, 1] >= d[None, :, 1] + d[None, :, 3]))
+    if heading is None:
+        ahead = np.zeros_like(clear)
+    else:
+        v = np.asarray(heading, float).reshape(-1, 2)[rows]
+        with np.errstate(invalid="ignore"):
+            ahead = np.einsum("tdk,tk->td", cd[None, :, :] - ct[rows, None, :], v) > 0  # NaN heading: not ahead
+    out[rows] = clear & ~ahead
+    return out
+
+
 def associate(det_xywh_px: np.ndarray, trk_xywh_px: np.ndarray, config: AssociationConfig,
-              near_ok: np.ndarray | None = None) -> Association:
+              near_ok: np.ndarray | None = None, heading: np.ndarray | None = None) -> Association:
     """Flags and their resolution between this frame's detections and the predicted track boxes.
 
-    ``near_ok`` (per track, default all): the tracks that may take a near detection (step 5)."""
+    ``near_ok`` (per track, default all): the tracks that may take a near detection (step 5).
+    ``heading`` (tracks, 2; NaN rows for unknown, default all unknown): the direction each
+    track's vehicle travels in the image, which decides what lies ahead of a track left in a
+    Merge (``merge_near_ahead``)."""
     d = np.asarray(det_xywh_px, float).reshape(-1, 4)
     t = np.asarray(trk_xywh_px, float).reshape(-1, 4)
     r_d, r_t = overlap_ratios(d, t)
@@ -168,6 +195,8 @@ def associate(det_xywh_px: np.ndarray, trk_xywh_px: np.ndarray, config: Associat
         size = np.maximum(t[:, 2], t[:, 3])[:, None]
         dist = np.linalg.norm(ct[:, None, :] - cd[None, :, :], axis=2) / np.maximum(size, 1e-9)
         near = (dist <= config.near_gate) & (size > 0) & free_t[:, None] & new_d[None, :]
+        if config.merge_near_ahead:
+            near &= ~_behind_merge(action, track_det, d, ct, cd, heading)
         if near_ok is not None:
             near &= np.asarray(near_ok, bool).reshape(-1, 1)
         assign(_greedy(-dist, near), TrackAction.NEAR)

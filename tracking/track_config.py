@@ -47,6 +47,17 @@ class AssociationConfig:
     # claimed by a lost look-alike). True over 20 simulated runs (bench.pntrack's 5 scenarios x
     # seeds 0-3, full system): MOTA sum 8.92 -> 8.97, IDF1 11.64 -> 11.82.
     merge_takes_own: bool = True
+    # ... but a near detection clear of the blob the track lies in only if it lies ahead of
+    # the track along its travel: in a convoy the car behind is often the nearest other
+    # detection of a car whose blob merged with the next one's (pan-convoy seeds 1 and 2:
+    # look-alikes swapped IDs so), while a car that drove on out of a blob that held its track
+    # back, or out from under an occluder, is ahead. False: any near detection within the gate.
+    # True over bench.track's 20 clips (5 scenarios x seeds 0-3, full system): pan-convoy
+    # look-alike switches 3,2,2,1 -> 3,0,0,1, IDF1 sum 12.95 -> 13.00, ID switches 231 -> 225,
+    # MOTA sum 10.84 -> 10.68 (occlusion seed 2 0.27 -> 0.15: a pile-up of three look-alikes
+    # and a truck that takes another course from a refused jump on); 8 more clips (occlusion
+    # and pan-convoy, seeds 4-7): all but one identical. Heading: TrackerConfig's travel velocity.
+    merge_near_ahead: bool = True
 
     def __post_init__(self) -> None:
         _require(self, "overlap_th", _finite(self.overlap_th) and 0 < self.overlap_th < 1, "in (0, 1)")

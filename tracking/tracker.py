@@ -258,7 +258,11 @@ class Tracker:
         # first detection on car 1 two box lengths off, which took car 2's ID and left car 2
         # a new one).
         near_ok = np.array([not e.probation for e in self._entries], bool)
-        assoc = associate(det, boxes, cfg.association, near_ok)
+        # Where each vehicle is heading: its travel velocity, steadier than the filter's, which
+        # a position-only search or a fragment can turn round (pan-convoy seed 2, frame 196).
+        heading = np.array([e.filt.velocity_px_s if e.travel_v is None else e.travel_v for e in self._entries],
+                           float).reshape(-1, 2)
+        assoc = associate(det, boxes, cfg.association, near_ok, heading)
 
         live, removed, dropped = [], [], []
         for i, (e, act, j) in enumerate(zip(self._entries, assoc.track_action, assoc.track_det)):
