@@ -55,6 +55,33 @@ def test_a_claimed_detection_is_born_confirmed_under_the_lost_id() -> None:
     assert sorted(t.id for t in nxt) == [1, 2, 42]  # the counter is not consumed by a restoration
 
 
+@pytest.mark.parametrize("when_confirmed", [True, False])
+def test_a_tentative_track_may_be_claimed_in_the_frame_it_would_be_shown(when_confirmed: bool) -> None:
+    """pan-convoy seed 0, frame 271: car 3 came back into view; its lost model scored its first
+    detection, a box off the car, below the claim's bar, so it was born tentative, and the next
+    detection (which the model accepted) confirmed it in the same frame: it was shown under a
+    new ID before any claim saw it. With ``claim_when_confirmed`` the confirming frame is still
+    offered to the claim; without, only frames in which the track stays tentative are."""
+    cfg = dataclasses.replace(TrackerConfig(), claim_when_confirmed=when_confirmed)
+    trk = Tracker(cfg, ids=itertools.count(1))
+    looks = iter([None, 3])  # the lost model: refuses the first box, accepts the second
+    asked = []
+
+    def claim(box, flow, taken):
+        asked.append(tuple(box))
+        return next(looks)
+
+    (t,) = trk.update(_dets((300, 200, 30, 16)), np.eye(3), 0.04, (640, 480), claim=claim)
+    assert (t.id, t.state) == (1, TrackState.TENTATIVE) and not published(trk.tracks)
+    (t,) = trk.update(_dets((302, 200, 30, 16)), np.eye(3), 0.04, (640, 480), claim=claim)
+    assert t.state is TrackState.CONFIRMED
+    if when_confirmed:
+        assert t.id == 3 and asked == [(300, 200, 30, 16), (302, 200, 30, 16)]
+    else:
+        assert t.id == 1 and asked == [(300, 200, 30, 16)]
+    assert [x.id for x in published(trk.tracks)] == [t.id]
+
+
 def test_restore_refuses_a_live_id() -> None:
     trk = Tracker(TrackerConfig(), ids=itertools.count(1))
     trk.update(_dets((10, 10, 20, 10)), np.eye(3), 0.04, (640, 480))

@@ -438,12 +438,14 @@ def test_bad_dt_is_refused() -> None:
     (TrackerConfig, "contain_fragments", 1, "a bool"),
     (TrackerConfig, "contain_resize", 1, "a bool"),
     (TrackerConfig, "duplicate_keeps_whole", 1, "a bool"),
+    (TrackerConfig, "claim_when_confirmed", 1, "a bool"),
     (TrackerConfig, "unseen_grace_frames", -1, "an int >= 0"),
     (TrackerConfig, "search_exclusive_iou", 0.0, "None or in (0, 1]"),
     (TrackerConfig, "search_exclusive_iou", 1.5, "None or in (0, 1]"),
     (TrackerConfig, "share_min_frames", 51, "None or an int in [1, share_window_frames=50]"),
     (TrackerConfig, "share_min_frames", 0, "None or an int in [1, share_window_frames=50]"),
     (AssociationConfig, "overlap_th", 1.0, "in (0, 1)"),
+    (AssociationConfig, "merge_near_ahead", "yes", "a bool"),
     (AssociationConfig, "split_resize_max_area_ratio", 0.5, "a number >= 1 (inf: no limit)"),
 ])
 def test_config_errors_name_the_field(cls: type, field: str, value: float, allowed: str) -> None:

@@ -68,6 +68,7 @@ class AssociationConfig:
                  and not isinstance(self.split_resize_max_area_ratio, bool) and self.split_resize_max_area_ratio >= 1,
                  "a number >= 1 (inf: no limit)")
         _require(self, "near_gate", _finite(self.near_gate) and self.near_gate >= 0, "a finite number >= 0")
+        _require(self, "merge_near_ahead", isinstance(self.merge_near_ahead, bool), "a bool")
 
 
 @dataclass(frozen=True, slots=True)
@@ -232,6 +233,15 @@ class TrackerConfig:
     # unchanged. Refusing only a find nearer the other track's prediction than its own kept
     # egtest01's failure (0.29). 0.5 refused too little to change any of these. None: never.
     search_exclusive_iou: float | None = 0.3
+    # A lost target may claim a tentative track also in the frame that confirms it (it is
+    # shown only from the end of that frame). Confirmation takes two detections, so without
+    # this a returning car whose first box the lost model refused was shown under a new ID
+    # after one claim (pan-convoy seed 0, frame 271: similarity 0.25 at birth, 0.45 next).
+    # Over the 28 runs (bench.track's 20 clips and occlusion/pan-convoy seeds 4-7, full system):
+    # look-alike switches 217 -> 211 (pan-convoy seeds 0-3: 3,0,0,1 -> 0,0,0,1), re-captured
+    # within 15 frames 149 -> 153, MOTA sum 14.98 -> 15.03, IDF1 18.16 -> 18.20. False: only
+    # while the track stays tentative.
+    claim_when_confirmed: bool = True
     association: AssociationConfig = field(default_factory=AssociationConfig)
     kalman: KalmanConfig = field(default_factory=KalmanConfig)
 
@@ -256,6 +266,7 @@ class TrackerConfig:
         _require(self, "unseen_grace_frames", isinstance(self.unseen_grace_frames, int)
                  and not isinstance(self.unseen_grace_frames, bool) and self.unseen_grace_frames >= 0, "an int >= 0")
         _require(self, "duplicate_keeps_whole", isinstance(self.duplicate_keeps_whole, bool), "a bool")
+        _require(self, "claim_when_confirmed", isinstance(self.claim_when_confirmed, bool), "a bool")
         _require(self, "duplicate_containment", _finite(self.duplicate_containment) and self.duplicate_containment > 0,
                  "a finite number > 0 (> 1 disables)")
         _require(self, "contain_fragments", isinstance(self.contain_fragments, bool), "a bool")

@@ -326,9 +326,11 @@ class Tracker:
             e.detected = (e.detected + (detected,))[-cfg.share_window_frames:]
             judged = cfg.share_window_frames if e.restored or cfg.share_min_frames is None else cfg.share_min_frames
             share = sum(e.detected) / len(e.detected) if len(e.detected) >= judged else 1.0
+            unshown = e.state is TrackState.TENTATIVE
             e.state = next_state(e.state, measured, e.hits, e.age, e.misses, e.coast_s, outside, cfg, e.undetected_s,
                                  share)
-            if e.state is TrackState.TENTATIVE and box is not None and claim is not None:
+            if (e.state is TrackState.TENTATIVE or (unshown and cfg.claim_when_confirmed)) and box is not None \
+                    and claim is not None:
                 # Not yet published: a lost target may still claim it (its first detection
                 # may have been a fragment the lost model did not recognise).
                 old = claim(box, det_flow[j], frozenset(x.id for x in self._entries))
