@@ -46,7 +46,7 @@ from enum import IntEnum
 
 import numpy as np
 
-from tracking.geometry import iou_matrix, overlap_ratios
+from tracking.geometry import intersection_area, iou_matrix, overlap_ratios
 from tracking.track_config import AssociationConfig
 
 __all__ = ["Flag", "TrackAction", "DetStatus", "Association", "overlap_flags", "associate"]
@@ -127,9 +127,7 @@ def _behind_merge(action: np.ndarray, track_det: np.ndarray, d: np.ndarray, ct: 
     rows = np.flatnonzero(action == TrackAction.MERGE)
     if len(rows) == 0:
         return out
-    blob = d[track_det[rows]]
-    clear = ((d[None, :, 0] >= blob[:, None, 0] + blob[:, None, 2]) | (blob[:, None, 0] >= d[None, :, 0] + d[None, :, 2])
-             | (d[None, :, 1] >= blob[:, None, 1] + blob[:, None, 3]) | (blob[:, None, 1] >= d[None, :, 1] + d[None, :, 3]))
+    clear = intersection_area(d[track_det[rows]], d) <= 0  # (merge rows, dets)
     if heading is None:
         ahead = np.zeros_like(clear)
     else:
