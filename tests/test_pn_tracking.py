@@ -165,7 +165,7 @@ def test_track_then_learn_is_step_and_a_scan_recapture_shows_next_frame() -> Non
 
 def test_a_convoy_car_merged_with_the_one_ahead_does_not_take_the_id_of_the_car_behind() -> None:
     """pan-convoy (seed 1) to frame 191: cars 7 and 8, look-alikes two car lengths apart in a
-    convoy driving left. At frame 178 car 7's blob merges with the car's ahead; its track, left
+    convoy driving left. At frame 178 car 7's blob merges with the one of the car ahead; its track, left
     in the Merge, took the nearest new detection within the near gate: car 8's, behind it, and
     the two swapped IDs by frame 187. With ``AssociationConfig.merge_near_ahead`` (a detection
     clear of the blob only ahead of the track) both keep their IDs; the premise is checked

@@ -329,8 +329,8 @@ class Tracker:
             unshown = e.state is TrackState.TENTATIVE
             e.state = next_state(e.state, measured, e.hits, e.age, e.misses, e.coast_s, outside, cfg, e.undetected_s,
                                  share)
-            if (e.state is TrackState.TENTATIVE or (unshown and cfg.claim_when_confirmed)) and box is not None \
-                    and claim is not None:
+            confirming = unshown and e.state is TrackState.CONFIRMED and cfg.claim_when_confirmed
+            if (e.state is TrackState.TENTATIVE or confirming) and box is not None and claim is not None:
                 # Not yet published: a lost target may still claim it (its first detection
                 # may have been a fragment the lost model did not recognise).
                 old = claim(box, det_flow[j], frozenset(x.id for x in self._entries))
