@@ -181,6 +181,33 @@ def test_a_track_living_on_searches_between_rare_detections_is_dropped_not_lost(
     assert [t.id for t in trk2.tracks] == [1]
 
 
+@pytest.mark.parametrize("established_share", [None, 0.5])
+def test_a_vehicle_detected_most_of_its_life_then_only_searched_is_lost_not_dropped(established_share) -> None:
+    """A car detected for 40 frames that then stops (or goes behind the near lane's cars): the
+    search follows it and the share rule ends the track when its last 20 frames hold fewer
+    than 4 detections, as it ends a phantom. With ``established_share`` its lifetime record (40
+    detections in 57 frames) makes it lost, its model kept for a claim, while a phantom
+    detected every 10th frame is still dropped."""
+    cfg = TrackerConfig(confirm_hits=1, window_frames=1, min_detected_share=0.2, share_window_frames=20,
+                        max_undetected_s=10.0, established_share=established_share)
+    box = (100, 100, 20, 10)
+    search = lambda t: np.array(box, float)  # noqa: E731
+    trk = Tracker(cfg, ids=itertools.count(1))
+    for k in range(100):
+        trk.update(_dets(box) if k < 40 else _dets(), np.eye(3), 0.04, (640, 480), search=search)
+        if not trk.tracks:
+            break
+    assert k == 56  # the window k = 37..56 holds 3 detections (37, 38, 39): 0.15 < 0.2
+    ended = ([t.id for t in trk.removed], [t.id for t in trk.dropped])
+    assert ended == (([], [1]) if established_share is None else ([1], []))
+    phantom = Tracker(cfg, ids=itertools.count(1))
+    for k in range(100):
+        phantom.update(_dets(box) if k % 10 == 0 else _dets(), np.eye(3), 0.04, (640, 480), search=search)
+        if not phantom.tracks:
+            break
+    assert k == 20 and [t.id for t in phantom.dropped] == [1] and phantom.removed == ()
+
+
 def _rarely_detected_lifetime(cfg: TrackerConfig, claim_answers: list, every: int = 10,
                               first: int = 1) -> tuple[int, list[int]]:
     """Frames a track lives when detected in its ``first`` frames, then every ``every``-th

@@ -444,6 +444,8 @@ def test_bad_dt_is_refused() -> None:
     (TrackerConfig, "search_exclusive_iou", 1.5, "None or in (0, 1]"),
     (TrackerConfig, "share_min_frames", 51, "None or an int in [1, share_window_frames=50]"),
     (TrackerConfig, "share_min_frames", 0, "None or an int in [1, share_window_frames=50]"),
+    (TrackerConfig, "established_share", 1.5, "None or in [0, 1]"),
+    (TrackerConfig, "established_share", float("nan"), "None or in [0, 1]"),
     (AssociationConfig, "overlap_th", 1.0, "in (0, 1)"),
     (AssociationConfig, "merge_near_ahead", "yes", "a bool"),
     (AssociationConfig, "split_resize_max_area_ratio", 0.5, "a number >= 1 (inf: no limit)"),

@@ -160,6 +160,18 @@ class TrackerConfig:
     # full system): occlusion's look-alike ID switches 50 -> 40, MOTA sum 8.970 -> 8.961,
     # IDF1 11.820 -> 11.822. False: dropped like a phantom.
     share_lost_in_merge: bool = True
+    # A track the share rule removes is lost (its model kept for a claim) rather than dropped
+    # when motion detections measured it in at least this share of its frames since birth: an
+    # established vehicle the search still follows after it stopped or went behind trees or
+    # the near lane's cars (occlusion: tracks dropped with a search find every frame, then
+    # their cars back under new IDs), not a phantom living on searches between rare
+    # detections. Full system, bench.track's 20 clips plus occlusion and pan-convoy seeds 4-7,
+    # None -> 0.3 / 0.5 / 0.7: IDF1 summed 18.20 -> 18.53 / 18.57 / 18.40, MOTA 15.03 -> 15.09
+    # / 15.05 / 15.00, ID switches 271 -> 246 / 244 / 261, look-alike switches 211 -> 199 /
+    # 194 / 205 (busy 140 -> 123 at 0.5, occlusion 64 -> 64). Applied to the duplicate rule's
+    # drops too (0.5): IDF1 18.70 but look-alike switches 201, MOTA 15.00 (kept slivers'
+    # models claimed the look-alike beside them). None: dropped as before.
+    established_share: float | None = 0.5
     # A lost target the full-frame scan restored is on probation until a motion detection
     # measures it: if none does within this time, the restoration was a chance match and the
     # track is removed back to the lost targets (where it had been, model kept), not dropped.
@@ -258,6 +270,8 @@ class TrackerConfig:
                  "a finite number >= 0 (0 disables)")
         _require(self, "share_window_frames", isinstance(self.share_window_frames, int) and self.share_window_frames >= 1,
                  "an int >= 1")
+        _require(self, "established_share", self.established_share is None or (
+                 _finite(self.established_share) and 0 <= self.established_share <= 1), "None or in [0, 1]")
         _require(self, "share_min_frames", self.share_min_frames is None or (
                  isinstance(self.share_min_frames, int) and 1 <= self.share_min_frames <= self.share_window_frames),
                  f"None or an int in [1, share_window_frames={self.share_window_frames}]")

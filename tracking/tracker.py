@@ -134,6 +134,7 @@ class _Entry:
     measured: tuple[float, float, float, float] | None = None
     undetected_s: float = 0.0
     detected: tuple[bool, ...] = ()
+    n_detected: int = 1  # frames a motion detection measured it, birth included
     probation: bool = False  # restored by a scan, no detection since
     restored: bool = False  # a lost target's ID: its share waits for the whole window
     travel_v: np.ndarray | None = None  # px/s, this image's coordinates
@@ -203,6 +204,11 @@ def _unlike(a_xywh_px: np.ndarray, b_xywh_px: np.ndarray, max_area_ratio: float)
     """Areas differ by more than ``max_area_ratio`` (either way)."""
     a, b = float(a_xywh_px[2] * a_xywh_px[3]), float(b_xywh_px[2] * b_xywh_px[3])
     return max(a, b) > max_area_ratio * max(min(a, b), 1e-9)
+
+
+def _established(e: _Entry, cfg: TrackerConfig) -> bool:
+    """Motion detections measured the track in ``established_share`` of its frames or more."""
+    return cfg.established_share is not None and e.n_detected >= cfg.established_share * e.age
 
 
 def _detected(e: _Entry) -> bool:
@@ -321,6 +327,7 @@ class Tracker:
                 v = e.filt.velocity_px_s
                 weight = max(cfg.travel_alpha, 1.0 / e.travel_n)
                 e.travel_v = v if e.travel_v is None else e.travel_v + weight * (v - e.travel_v)
+            e.n_detected += int(detected)
             e.undetected_s = 0.0 if detected else e.undetected_s + float(dt_s)
             e.probation = e.probation and not detected
             e.detected = (e.detected + (detected,))[-cfg.share_window_frames:]
@@ -342,9 +349,11 @@ class Tracker:
             if e.state is TrackState.REMOVED:
                 # Rarely detected: most likely never a vehicle (parallax), so not worth re-capturing;
                 # but a restoration no detection confirmed goes back among the lost, and so does
-                # a car the detector merged with a neighbour (its track lies inside their blob).
+                # a car the detector merged with a neighbour (its track lies inside their blob),
+                # and a vehicle detected most of its life (established_share) that stopped or
+                # went behind something.
                 rare = share < cfg.min_detected_share and not e.probation and not (
-                    cfg.share_lost_in_merge and e.action is TrackAction.MERGE)
+                    cfg.share_lost_in_merge and e.action is TrackAction.MERGE) and not _established(e, cfg)
                 (dropped if rare else removed).append(e)
             else:
                 live.append(e)
