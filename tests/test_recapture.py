@@ -182,14 +182,15 @@ def test_a_track_living_on_searches_between_rare_detections_is_dropped_not_lost(
 
 
 @pytest.mark.parametrize("established_share", [None, 0.5])
-def test_a_vehicle_detected_most_of_its_life_then_only_searched_is_lost_not_dropped(established_share) -> None:
+def test_a_vehicle_detected_most_of_its_life_is_not_judged_by_the_share_rule_and_is_lost(established_share) -> None:
     """A car detected for 40 frames that then stops (or goes behind the near lane's cars): the
-    search follows it and the share rule ends the track when its last 20 frames hold fewer
-    than 4 detections, as it ends a phantom. With ``established_share`` its lifetime record (40
-    detections in 57 frames) makes it lost, its model kept for a claim, while a phantom
-    detected every 10th frame is still dropped."""
+    search follows it. Without ``established_share`` the share rule ends it as it ends a
+    phantom, when its last 20 frames hold fewer than 4 detections, and drops it. With it, its
+    lifetime record (40 detections in 57 frames) exempts it: it lives on searches until
+    ``max_undetected_s`` ends it, and is lost (its model kept for a claim). A phantom detected
+    every 10th frame is still ended by the share rule and dropped."""
     cfg = TrackerConfig(confirm_hits=1, window_frames=1, min_detected_share=0.2, share_window_frames=20,
-                        max_undetected_s=10.0, established_share=established_share)
+                        max_undetected_s=1.0, established_share=established_share)
     box = (100, 100, 20, 10)
     search = lambda t: np.array(box, float)  # noqa: E731
     trk = Tracker(cfg, ids=itertools.count(1))
@@ -197,9 +198,10 @@ def test_a_vehicle_detected_most_of_its_life_then_only_searched_is_lost_not_drop
         trk.update(_dets(box) if k < 40 else _dets(), np.eye(3), 0.04, (640, 480), search=search)
         if not trk.tracks:
             break
-    assert k == 56  # the window k = 37..56 holds 3 detections (37, 38, 39): 0.15 < 0.2
-    ended = ([t.id for t in trk.removed], [t.id for t in trk.dropped])
-    assert ended == (([], [1]) if established_share is None else ([1], []))
+    ended = (k, [t.id for t in trk.removed], [t.id for t in trk.dropped])
+    # 56: the window k = 37..56 holds 3 detections (37, 38, 39), 0.15 < 0.2; 65: 26 frames
+    # (1.04 s) since the last detection at k = 39.
+    assert ended == ((56, [], [1]) if established_share is None else (65, [1], []))
     phantom = Tracker(cfg, ids=itertools.count(1))
     for k in range(100):
         phantom.update(_dets(box) if k % 10 == 0 else _dets(), np.eye(3), 0.04, (640, 480), search=search)

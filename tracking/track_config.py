@@ -160,17 +160,17 @@ class TrackerConfig:
     # full system): occlusion's look-alike ID switches 50 -> 40, MOTA sum 8.970 -> 8.961,
     # IDF1 11.820 -> 11.822. False: dropped like a phantom.
     share_lost_in_merge: bool = True
-    # A track the share rule removes is lost (its model kept for a claim) rather than dropped
-    # when motion detections measured it in at least this share of its frames since birth: an
-    # established vehicle the search still follows after it stopped or went behind trees or
-    # the near lane's cars (occlusion: tracks dropped with a search find every frame, then
-    # their cars back under new IDs), not a phantom living on searches between rare
-    # detections. Full system, bench.track's 20 clips plus occlusion and pan-convoy seeds 4-7,
-    # None -> 0.3 / 0.5 / 0.7: IDF1 summed 18.20 -> 18.53 / 18.57 / 18.40, MOTA 15.03 -> 15.09
-    # / 15.05 / 15.00, ID switches 271 -> 246 / 244 / 261, look-alike switches 211 -> 199 /
-    # 194 / 205 (busy 140 -> 123 at 0.5, occlusion 64 -> 64). Applied to the duplicate rule's
-    # drops too (0.5): IDF1 18.70 but look-alike switches 201, MOTA 15.00 (kept slivers'
-    # models claimed the look-alike beside them). None: dropped as before.
+    # A track motion detections measured in at least this share of its frames since birth is
+    # established, no phantom: the share rule does not judge it (max_undetected_s still ends
+    # it), and when it ends it is lost (its model kept for a claim), not dropped. Occlusion's
+    # cars, followed by the search every frame after they stopped or went behind the near
+    # lane's cars, were ended and dropped like phantoms, then came back under new IDs. Full
+    # system, bench.track's 20 clips plus occlusion and pan-convoy seeds 4-7 (28 runs), None ->
+    # 0.5: IDF1 summed 18.20 -> 18.63, ID switches 271 -> 235, look-alike switches 211 -> 183
+    # (occlusion 64 -> 54, busy 140 -> 122), MOTA 15.03 -> 14.98. Only lost instead of dropped,
+    # still judged: 0.3 / 0.5 / 0.7 gave IDF1 18.53 / 18.57 / 18.40, look-alike switches 199 /
+    # 194 / 205; lost also when the duplicate rule drops it: look-alike switches 201 (kept
+    # slivers' models claimed the look-alike beside them). None: every track judged and dropped.
     established_share: float | None = 0.5
     # A lost target the full-frame scan restored is on probation until a motion detection
     # measures it: if none does within this time, the restoration was a chance match and the

@@ -332,7 +332,10 @@ class Tracker:
             e.probation = e.probation and not detected
             e.detected = (e.detected + (detected,))[-cfg.share_window_frames:]
             judged = cfg.share_window_frames if e.restored or cfg.share_min_frames is None else cfg.share_min_frames
-            share = sum(e.detected) / len(e.detected) if len(e.detected) >= judged else 1.0
+            # A track detected in established_share of its life is no phantom: the share rule
+            # does not judge it (max_undetected_s still ends it), and when it ends it is lost.
+            share = (1.0 if _established(e, cfg) or len(e.detected) < judged
+                     else sum(e.detected) / len(e.detected))
             unshown = e.state is TrackState.TENTATIVE
             e.state = next_state(e.state, measured, e.hits, e.age, e.misses, e.coast_s, outside, cfg, e.undetected_s,
                                  share)
@@ -350,10 +353,9 @@ class Tracker:
                 # Rarely detected: most likely never a vehicle (parallax), so not worth re-capturing;
                 # but a restoration no detection confirmed goes back among the lost, and so does
                 # a car the detector merged with a neighbour (its track lies inside their blob),
-                # and a vehicle detected most of its life (established_share) that stopped or
-                # went behind something.
+                # and an established one (its share is not judged).
                 rare = share < cfg.min_detected_share and not e.probation and not (
-                    cfg.share_lost_in_merge and e.action is TrackAction.MERGE) and not _established(e, cfg)
+                    cfg.share_lost_in_merge and e.action is TrackAction.MERGE)
                 (dropped if rare else removed).append(e)
             else:
                 live.append(e)
