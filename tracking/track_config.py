@@ -141,7 +141,8 @@ class TrackerConfig:
     # ... and a track whose last share_window_frames frames had a detection in fewer than
     # min_detected_share of them is removed (lost) too: a real car is detected most of the
     # time it moves, while a patch of roof the parallax flags now and then lives on searches
-    # between its rare detections (orbit). 0 disables.
+    # between its rare detections (orbit). Established tracks (established_share) are not
+    # judged. 0 disables.
     min_detected_share: float = 0.15
     share_window_frames: int = 50
     # A younger track is judged over the frames it has once it has this many. Fewer ends
