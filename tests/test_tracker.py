@@ -289,38 +289,6 @@ def test_search_seam_feeds_coasting_tracks() -> None:
     assert [(t.state, t.searched, t.misses) for t in out] == [(C, True, 0), (K, False, 1)]
 
 
-@pytest.mark.parametrize("max_accel", [None, 4.0])
-def test_search_finds_that_would_stop_a_car_dead_are_refused(max_accel: float | None) -> None:
-    """A car (20 px long) drives at 50 px/s, detected for 30 frames, then goes behind a tree;
-    the search's finds stay on the tree where the car vanished. Taken, they stop the track
-    there within a few frames (its velocity 50 -> ~0 px/s: no car brakes that hard); with the
-    gate they are refused and the track coasts on with its car. A car braking at 1 box
-    length/s² (20 px/s²), followed by finds where it really is, is searched throughout."""
-    cfg = TrackerConfig(search_max_accel_boxes_s2=max_accel, max_coast_s=2.0)
-    tree = np.array([158.0, 100, 20, 10])
-    trk = Tracker(cfg, ids=itertools.count(1))
-    for k in range(40):
-        out = trk.update(dets((100 + 2 * k, 100, 20, 10)) if k < 30 else dets(), None, 0.04, SIZE,
-                         search=lambda t: tree)
-    (t,) = out
-    if max_accel is None:
-        assert t.searched and abs(t.xywh_px[0] - tree[0]) < 1 and abs(t.velocity_px_s[0]) < 2
-    else:
-        assert not t.searched and t.state is K and t.xywh_px[0] == pytest.approx(178, abs=1)
-        assert t.velocity_px_s[0] == pytest.approx(50, abs=1)
-    braking = Tracker(cfg, ids=itertools.count(1))
-    x, v = 100.0, 50.0
-    for k in range(60):  # detected for 30 frames, then braking for 30 with the search on it
-        x += v * 0.04
-        if k >= 30:
-            v = max(v - 20.0 * 0.04, 0.0)
-        out = braking.update(dets((x, 100, 20, 10)) if k < 30 else dets(), None, 0.04, SIZE,
-                             search=lambda t: np.array([x, 100, 20, 10]))
-        if k >= 30:
-            assert out[0].searched, k
-    assert abs(out[0].xywh_px[0] - x) < 1
-
-
 def test_a_coasting_track_its_model_looked_for_and_missed_is_not_published() -> None:
     """Car 1's model searched and did not find it (MISSING: under a tree); car 2 has no model to
     look with (None). Both coast, only car 2's prediction is shown; found again, car 1 is."""
@@ -371,13 +339,12 @@ def test_an_unseen_track_is_hidden_only_after_its_grace_of_missed_looks(grace: i
 def test_a_search_that_finds_another_tracks_vehicle_is_refused(exclusive: float | None) -> None:
     """Two cars side by side, undetected for a frame: car 1's search finds car 2 (a look-alike)
     where car 2's track is predicted. Refused, car 1's track coasts and both keep their IDs;
-    taken, the two tracks are duplicates and car 2's is dropped. (The jump of a car length in
-    a frame is one no car makes: the acceleration gate would refuse it too, so it is off here.)"""
+    taken, the two tracks are duplicates and car 2's is dropped."""
 
     def search(t: Track) -> tuple[float, float, float, float] | None:
         return (130.0, 100.0, 20.0, 20.0) if t.id == 1 else None  # both searches see car 2
 
-    trk = Tracker(TrackerConfig(search_exclusive_iou=exclusive, search_max_accel_boxes_s2=None))
+    trk = Tracker(TrackerConfig(search_exclusive_iou=exclusive))
     for _ in range(3):
         trk.update(dets((100, 100, 20, 20), (130, 100, 20, 20)), None, DT, SIZE, search=search)
     out = {t.id: t for t in trk.update(dets(), None, DT, SIZE, search=search)}
@@ -478,8 +445,6 @@ def test_bad_dt_is_refused() -> None:
     (TrackerConfig, "share_min_frames", 51, "None or an int in [1, share_window_frames=50]"),
     (TrackerConfig, "share_min_frames", 0, "None or an int in [1, share_window_frames=50]"),
     (TrackerConfig, "established_share", 1.5, "None or in [0, 1]"),
-    (TrackerConfig, "search_max_accel_boxes_s2", -1.0, "None or a finite number >= 0"),
-    (TrackerConfig, "search_velocity_slack_boxes_s", float("inf"), "a finite number >= 0"),
     (TrackerConfig, "established_share", float("nan"), "None or in [0, 1]"),
     (AssociationConfig, "overlap_th", 1.0, "in (0, 1)"),
     (AssociationConfig, "merge_near_ahead", "yes", "a bool"),

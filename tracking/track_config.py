@@ -246,21 +246,6 @@ class TrackerConfig:
     # unchanged. Refusing only a find nearer the other track's prediction than its own kept
     # egtest01's failure (0.29). 0.5 refused too little to change any of these. None: never.
     search_exclusive_iou: float | None = 0.3
-    # A search's find is refused (the track coasts) when taking it would leave the track's
-    # velocity further from its travel velocity (the car's, from detections) than
-    # search_velocity_slack_boxes_s plus search_max_accel_boxes_s2 times the time since the
-    # last detection, in box lengths: a car cannot brake or turn that hard, so the find is
-    # the occluder or the ground the car went behind (occlusion seed 0, frames 643-655: finds
-    # on a roadside tree took a track from 57 px/s to -5 px/s in 6 frames, and it rode away
-    # with the ground, while its car came out under a new ID). 4 box lengths/s² is ~18 m/s²
-    # for a car: only changes no car makes are refused. 28 runs (bench.track's 20 clips and
-    # occlusion / pan-convoy seeds 4-7, full system), None -> 2 / 4 (slack 1), and 2 with
-    # slack 2: MOTA summed 14.98 -> 15.34 / 15.43 / 15.22 (occlusion 1.95 -> 2.28 at 4), IDF1
-    # 18.63 -> 18.73 / 18.84 / 18.74, re-captured within 15 frames 148 -> 157 / 158 / 148, but
-    # look-alike switches 183 -> 194 / 194 / 190 (busy 122 -> 130, occlusion 54 -> 56,
-    # pan-convoy 7 -> 8 at 4) and ID switches 235 -> 252 / 246 / 250. None: never.
-    search_max_accel_boxes_s2: float | None = 4.0
-    search_velocity_slack_boxes_s: float = 1.0
     # A lost target may claim a tentative track also in the frame that confirms it (it is
     # shown only from the end of that frame). Confirmation takes two detections, so without
     # this a returning car whose first box the lost model refused was shown under a new ID
@@ -303,10 +288,6 @@ class TrackerConfig:
         _require(self, "contain_resize", isinstance(self.contain_resize, bool), "a bool")
         _require(self, "search_exclusive_iou", self.search_exclusive_iou is None or (
                  _finite(self.search_exclusive_iou) and 0 < self.search_exclusive_iou <= 1), "None or in (0, 1]")
-        _require(self, "search_max_accel_boxes_s2", self.search_max_accel_boxes_s2 is None or (
-                 _finite(self.search_max_accel_boxes_s2) and self.search_max_accel_boxes_s2 >= 0), "None or a finite number >= 0")
-        _require(self, "search_velocity_slack_boxes_s", _finite(self.search_velocity_slack_boxes_s)
-                 and self.search_velocity_slack_boxes_s >= 0, "a finite number >= 0")
         _require(self, "max_heading_deg", _finite(self.max_heading_deg) and 0 <= self.max_heading_deg <= 180,
                  "in [0, 180]")
         _require(self, "heading_min_speed_px", _finite(self.heading_min_speed_px) and self.heading_min_speed_px >= 0,

@@ -23,7 +23,7 @@ import numpy as np
 
 from tracking.association import TrackAction, associate
 from tracking.geometry import intersection_area, iou_matrix, moves_against, shift_to_contain
-from tracking.kalman import BoxFilter, correct
+from tracking.kalman import BoxFilter
 from tracking.track_config import TrackerConfig
 from tracking.types import Detections
 
@@ -211,18 +211,6 @@ def _established(e: _Entry, cfg: TrackerConfig) -> bool:
     return cfg.established_share is not None and e.n_detected >= cfg.established_share * e.age
 
 
-def _brakes_too_hard(e: _Entry, find_xywh_px: np.ndarray, dt_s: float, cfg: TrackerConfig) -> bool:
-    """Would correcting from a search's find leave the track's velocity further from its travel
-    velocity than a car could change its own since the last detection
-    (``search_max_accel_boxes_s2``, ``search_velocity_slack_boxes_s``, in box lengths)?"""
-    if cfg.search_max_accel_boxes_s2 is None or e.travel_v is None:
-        return False
-    x, _ = correct(e.filt.kf.x, e.filt.kf.P, find_xywh_px[:2] + find_xywh_px[2:] / 2, cfg.kalman)
-    length = max(float(np.max(e.filt.wh_px)), 1.0)
-    allowed = length * (cfg.search_velocity_slack_boxes_s + cfg.search_max_accel_boxes_s2 * (e.undetected_s + dt_s))
-    return float(np.linalg.norm(x[2:] - e.travel_v)) > allowed
-
-
 def _detected(e: _Entry) -> bool:
     return e.measured is not None and not e.searched
 
@@ -307,8 +295,6 @@ class Tracker:
                     if len(others) and iou_matrix(np.asarray(found, float).reshape(1, 4), others).max() >= (
                             cfg.search_exclusive_iou):
                         found, looked = None, True
-                if found is not None and _brakes_too_hard(e, np.asarray(found, float).reshape(4), float(dt_s), cfg):
-                    found, looked = None, True
                 if found is not None:
                     box, e.searched = np.asarray(found, float).reshape(4), True
                 if looked and box is None:
