@@ -7,7 +7,7 @@ from dataclasses import replace
 import cv2
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 from tracking.config import DetectConfig
@@ -91,12 +91,17 @@ def test_no_points_no_detections() -> None:
 )
 def test_dbscan_labels_are_scikit_learns(pts: list[tuple[float, ...]], eps: float, min_samples: int, grid: bool) -> None:
     """The fast path gives the estimator's labels, also where points lie exactly ``eps`` apart
-    (a 10 px grid with eps a multiple of 10: the radius is inclusive in both)."""
+    (a 10 px grid with eps a multiple of 10: the radius is inclusive in both). Off the grid, a
+    distance equal to eps only to rounding (points 1.9 apart, eps 1.9) is left out: scipy and
+    scikit-learn sum the squares in different orders, and either answer is right."""
     from sklearn.cluster import DBSCAN
 
     x = np.array(pts, float).reshape(-1, 4)
     if grid:
         x, eps = np.round(x / 10) * 10, float(np.ceil(eps / 10) * 10)
+    else:
+        d = np.sqrt(((x[:, None, :] - x[None, :, :]) ** 2).sum(-1))
+        assume(not np.isclose(d, eps, rtol=1e-9, atol=0.0).any())
     labels = dbscan_labels(x, eps, min_samples)
     assert labels.dtype == np.intp and labels.shape == (len(x),)
     if len(x):
