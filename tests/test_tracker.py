@@ -289,6 +289,42 @@ def test_search_seam_feeds_coasting_tracks() -> None:
     assert [(t.state, t.searched, t.misses) for t in out] == [(C, True, 0), (K, False, 1)]
 
 
+@pytest.mark.parametrize("accel", [None, 2.0])
+def test_search_finds_off_the_cars_course_are_refused(accel: float | None) -> None:
+    """The camera pans 2 px/frame, and a car (20 px long) drives with it at 2 px/frame over
+    the ground: it stands still in the image at x = 150. Detected for 30 frames, it goes behind
+    a tree; the search's finds are a patch of ground it passed 8 frames before (16 px behind
+    it, moving with the ground). Taken, they carry the track off with the ground; refused
+    (further from where the car's course puts it than 0.5 box lengths plus 1 box length/s²
+    times t²), the track coasts on with its car, and its model counts as having looked and
+    missed. A car that brakes at 1 box length/s² (20 px/s²), followed by finds where it
+    really is, is searched throughout."""
+    cfg = TrackerConfig(search_reckon_accel_boxes_s2=accel, max_coast_s=2.0)
+    pan = shift(-2.0, 0.0)
+    dt = 0.04
+    trk = Tracker(cfg, ids=itertools.count(1))
+    for k in range(45):
+        patch = np.array([134.0 - 2.0 * max(k - 30, 0), 100, 20, 10])
+        out = trk.update(dets((150, 100, 20, 10)) if k < 30 else dets(), pan, dt, SIZE, search=lambda t: patch)
+    (t,) = out
+    if accel is None:
+        assert t.searched and t.xywh_px[0] == pytest.approx(patch[0], abs=2)
+    else:
+        assert not t.searched and t.state is K and t.unseen
+        assert t.xywh_px[0] == pytest.approx(150, abs=1)
+    braking = Tracker(cfg, ids=itertools.count(1))
+    x, v = 150.0, 50.0  # image x; v: px/s over the ground
+    for k in range(60):
+        if k >= 30:
+            v = max(v - 20.0 * dt, 0.0)
+        x += v * dt - 2.0
+        out = braking.update(dets((x, 100, 20, 10)) if k < 30 else dets(), pan, dt, SIZE,
+                             search=lambda t: np.array([x, 100, 20, 10]))
+        if k >= 30:
+            assert out[0].searched, k
+    assert out[0].xywh_px[0] == pytest.approx(x, abs=1)
+
+
 def test_a_coasting_track_its_model_looked_for_and_missed_is_not_published() -> None:
     """Car 1's model searched and did not find it (MISSING: under a tree); car 2 has no model to
     look with (None). Both coast, only car 2's prediction is shown; found again, car 1 is."""
@@ -339,12 +375,13 @@ def test_an_unseen_track_is_hidden_only_after_its_grace_of_missed_looks(grace: i
 def test_a_search_that_finds_another_tracks_vehicle_is_refused(exclusive: float | None) -> None:
     """Two cars side by side, undetected for a frame: car 1's search finds car 2 (a look-alike)
     where car 2's track is predicted. Refused, car 1's track coasts and both keep their IDs;
-    taken, the two tracks are duplicates and car 2's is dropped."""
+    taken, the two tracks are duplicates and car 2's is dropped. (A jump of a car length in a
+    frame is off any car's course: the reckoning gate would refuse it too, so it is off here.)"""
 
     def search(t: Track) -> tuple[float, float, float, float] | None:
         return (130.0, 100.0, 20.0, 20.0) if t.id == 1 else None  # both searches see car 2
 
-    trk = Tracker(TrackerConfig(search_exclusive_iou=exclusive))
+    trk = Tracker(TrackerConfig(search_exclusive_iou=exclusive, search_reckon_accel_boxes_s2=None))
     for _ in range(3):
         trk.update(dets((100, 100, 20, 20), (130, 100, 20, 20)), None, DT, SIZE, search=search)
     out = {t.id: t for t in trk.update(dets(), None, DT, SIZE, search=search)}
@@ -446,6 +483,8 @@ def test_bad_dt_is_refused() -> None:
     (TrackerConfig, "share_min_frames", 0, "None or an int in [1, share_window_frames=50]"),
     (TrackerConfig, "established_share", 1.5, "None or in [0, 1]"),
     (TrackerConfig, "established_share", float("nan"), "None or in [0, 1]"),
+    (TrackerConfig, "search_reckon_accel_boxes_s2", -1.0, "None or a finite number >= 0"),
+    (TrackerConfig, "search_reckon_slack_boxes", float("inf"), "a finite number >= 0"),
     (AssociationConfig, "overlap_th", 1.0, "in (0, 1)"),
     (AssociationConfig, "merge_near_ahead", "yes", "a bool"),
     (AssociationConfig, "split_resize_max_area_ratio", 0.5, "a number >= 1 (inf: no limit)"),

@@ -246,6 +246,29 @@ class TrackerConfig:
     # unchanged. Refusing only a find nearer the other track's prediction than its own kept
     # egtest01's failure (0.29). 0.5 refused too little to change any of these. None: never.
     search_exclusive_iou: float | None = 0.3
+    # A search's find is refused (the track coasts, and its model counts as having looked and
+    # missed) when it lies further from where the car would be had it kept its travel velocity
+    # since its last detection (that centre carried through every homography) than
+    # search_reckon_slack_boxes plus search_reckon_accel_boxes_s2 * t² / 2 box lengths, t the
+    # time since that detection: a car does not get that far off its course, so the find is a
+    # patch of the occluder or of the ground the car went behind, and taken it would carry the
+    # track off with the ground. The slack is the position noise of a find right after a
+    # detection: egtest01's car is found 0.3 box lengths off its track's prediction, and 0.3
+    # refused it and lost it (recall 1.00 -> 0.54). Judging by the velocity a find would leave
+    # in the filter instead (egtest01: one find 12 px off swung it by 150 px/s) did the same
+    # (7181371, reverted). 28 runs (bench.track's 20 clips and occlusion / pan-convoy seeds
+    # 4-7, full system), None -> 2 (slack 0.5): MOTA summed 14.98 -> 15.53 (occlusion 1.95 ->
+    # 2.29, busy 0.72 -> 0.85), IDF1 18.63 -> 18.90, look-alike switches 183 -> 182, ID
+    # switches 235 -> 239; egtest01's and busy's single targets unchanged. 1 raised MOTA to
+    # 15.67 but lost egtest01's car (recall 0.54) and busy's (0.77); 4 gave 15.38. Finds that
+    # slide off the car a little at a time stay within the slack and pull the filter along
+    # (occlusion seed 0, frames 643-681: car 1's track rides off with a roadside tree, as
+    # before); setting a refused track to its dead-reckoned centre and travel velocity fixed
+    # that and cut occlusion's look-alike switches 54 -> 36, but put tracks of cars turning at
+    # busy's crossings on the straight course (busy's single target: recall 1.00 -> 0.37) and
+    # cost IDF1 (18.55): not done. None: never.
+    search_reckon_accel_boxes_s2: float | None = 2.0
+    search_reckon_slack_boxes: float = 0.5
     # A lost target may claim a tentative track also in the frame that confirms it (it is
     # shown only from the end of that frame). Confirmation takes two detections, so without
     # this a returning car whose first box the lost model refused was shown under a new ID
@@ -288,6 +311,11 @@ class TrackerConfig:
         _require(self, "contain_resize", isinstance(self.contain_resize, bool), "a bool")
         _require(self, "search_exclusive_iou", self.search_exclusive_iou is None or (
                  _finite(self.search_exclusive_iou) and 0 < self.search_exclusive_iou <= 1), "None or in (0, 1]")
+        _require(self, "search_reckon_accel_boxes_s2", self.search_reckon_accel_boxes_s2 is None or (
+                 _finite(self.search_reckon_accel_boxes_s2) and self.search_reckon_accel_boxes_s2 >= 0),
+                 "None or a finite number >= 0")
+        _require(self, "search_reckon_slack_boxes", _finite(self.search_reckon_slack_boxes)
+                 and self.search_reckon_slack_boxes >= 0, "a finite number >= 0")
         _require(self, "max_heading_deg", _finite(self.max_heading_deg) and 0 <= self.max_heading_deg <= 180,
                  "in [0, 180]")
         _require(self, "heading_min_speed_px", _finite(self.heading_min_speed_px) and self.heading_min_speed_px >= 0,

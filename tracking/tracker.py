@@ -22,7 +22,7 @@ from typing import Callable, Iterator
 import numpy as np
 
 from tracking.association import TrackAction, associate
-from tracking.geometry import intersection_area, iou_matrix, moves_against, shift_to_contain
+from tracking.geometry import apply_homography, intersection_area, iou_matrix, moves_against, shift_to_contain
 from tracking.kalman import BoxFilter
 from tracking.track_config import TrackerConfig
 from tracking.types import Detections
@@ -141,6 +141,7 @@ class _Entry:
     travel_n: int = 0  # samples in travel_v
     unseen: bool = False  # searched and not found for more than unseen_grace_frames frames in a row
     missed_looks: int = 0  # frames in a row its search looked and did not find it
+    reckon_xy_px: np.ndarray | None = None  # its centre at the last detection, moved on at travel_v since
 
     def view(self, window: int) -> Track:
         travel = None if self.travel_v is None else (float(self.travel_v[0]), float(self.travel_v[1]))
@@ -211,6 +212,17 @@ def _established(e: _Entry, cfg: TrackerConfig) -> bool:
     return cfg.established_share is not None and e.n_detected >= cfg.established_share * e.age
 
 
+def _off_course(e: _Entry, find_xywh_px: np.ndarray, dt_s: float, cfg: TrackerConfig) -> bool:
+    """Is a search's find further from the dead-reckoned centre than the car could have got
+    since its last detection (``search_reckon_slack_boxes``, ``search_reckon_accel_boxes_s2``)?"""
+    if cfg.search_reckon_accel_boxes_s2 is None or e.travel_v is None or e.reckon_xy_px is None:
+        return False
+    t_s = e.undetected_s + dt_s
+    length_px = max(float(np.max(e.filt.wh_px)), 1.0)
+    allowed_px = length_px * (cfg.search_reckon_slack_boxes + 0.5 * cfg.search_reckon_accel_boxes_s2 * t_s * t_s)
+    return float(np.linalg.norm(find_xywh_px[:2] + find_xywh_px[2:] / 2 - e.reckon_xy_px)) > allowed_px
+
+
 def _detected(e: _Entry) -> bool:
     return e.measured is not None and not e.searched
 
@@ -252,6 +264,11 @@ class Tracker:
             j = e.filt.carry(h_prev_to_cur)
             if e.travel_v is not None and j is not None:
                 e.travel_v = j @ e.travel_v
+            if e.reckon_xy_px is not None:
+                if h_prev_to_cur is not None:
+                    e.reckon_xy_px = apply_homography(h_prev_to_cur, e.reckon_xy_px.reshape(1, 2)).reshape(2)
+                if e.travel_v is not None:
+                    e.reckon_xy_px = e.reckon_xy_px + e.travel_v * float(dt_s)
             e.filt.predict(dt_s)
         det = np.asarray(detections.xywh_px, float).reshape(-1, 4)
         det_flow = (np.full((len(det), 2), np.nan) if detections.flow_px is None
@@ -295,6 +312,8 @@ class Tracker:
                     if len(others) and iou_matrix(np.asarray(found, float).reshape(1, 4), others).max() >= (
                             cfg.search_exclusive_iou):
                         found, looked = None, True
+                if found is not None and _off_course(e, np.asarray(found, float).reshape(4), float(dt_s), cfg):
+                    found, looked = None, True  # the occluder or the ground the car went behind
                 if found is not None:
                     box, e.searched = np.asarray(found, float).reshape(4), True
                 if looked and box is None:
@@ -328,6 +347,8 @@ class Tracker:
                 weight = max(cfg.travel_alpha, 1.0 / e.travel_n)
                 e.travel_v = v if e.travel_v is None else e.travel_v + weight * (v - e.travel_v)
             e.n_detected += int(detected)
+            if detected:
+                e.reckon_xy_px = np.asarray(e.filt.kf.x[:2], float).reshape(2).copy()
             e.undetected_s = 0.0 if detected else e.undetected_s + float(dt_s)
             e.probation = e.probation and not detected
             e.detected = (e.detected + (detected,))[-cfg.share_window_frames:]
