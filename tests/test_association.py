@@ -212,6 +212,23 @@ def test_a_track_in_a_merged_blob_takes_its_car_coming_out_ahead() -> None:
     assert left.track_action.tolist() == [TrackAction.MERGE] and left.new_dets.tolist() == [1]
 
 
+def test_a_track_in_a_merged_blob_takes_a_near_detection_only_on_its_cars_course() -> None:
+    """The boxes of the test above, heading right: ``near_course`` False for the pair (the
+    tracker's: further ahead than the car can have driven) keeps the track in the Merge and
+    the detection new. It binds only a track left in a Merge: a free track (no blob around
+    it) takes the same detection."""
+    trks = np.array([(183, 300, 34, 9)], float)
+    dets_ = np.array([(181, 299, 41, 34), (257, 299, 16, 17)], float)
+    right = np.array([[80.0, -20.0]])
+    off = np.array([[True, False]])
+    a = associate(dets_, trks, AssociationConfig(), heading=right, near_course=off)
+    assert a.track_action.tolist() == [TrackAction.MERGE] and a.new_dets.tolist() == [1]
+    on = associate(dets_, trks, AssociationConfig(), heading=right, near_course=np.ones((1, 2), bool))
+    assert on.track_action.tolist() == [TrackAction.NEAR] and on.track_det.tolist() == [1]
+    free = associate(dets_[1:], trks, AssociationConfig(), heading=right, near_course=off[:, 1:])
+    assert free.track_action.tolist() == [TrackAction.NEAR] and free.track_det.tolist() == [0]
+
+
 def test_two_cars_merged_with_nothing_of_their_own_both_stay_in_the_merge() -> None:
     a = run([(0, 0, 80, 30), (300, 300, 20, 20)], [(0, 0, 40, 20), (40, 10, 40, 20)])
     assert a.track_action.tolist() == [TrackAction.MERGE, TrackAction.MERGE] and a.new_dets.tolist() == [1]

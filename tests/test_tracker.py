@@ -325,6 +325,27 @@ def test_search_finds_off_the_cars_course_are_refused(accel: float | None) -> No
     assert out[0].xywh_px[0] == pytest.approx(x, abs=1)
 
 
+@pytest.mark.parametrize("on_course", [True, False])
+def test_a_track_in_a_merge_does_not_take_the_car_in_front(on_course: bool) -> None:
+    """Car A (20 px long) drives right at 2 px/frame, detected for 20 frames. Then its blob
+    merges with the car behind it (a 60x20 blob around its track: a Merge) while car B, which
+    follows 1.6 box lengths in front, is detected on its own, clear of the blob and within the
+    near gate. A cannot have got that far ahead in a frame: with ``merge_near_on_course`` its
+    track stays in the Merge and B is born a new track; without, A's track takes B (the ID
+    swap of pan-convoy seed 4, frame 384)."""
+    trk = Tracker(TrackerConfig(merge_near_on_course=on_course), ids=itertools.count(1))
+    for k in range(20):
+        trk.update(dets((100 + 2 * k, 100, 20, 10)), None, DT, SIZE)
+    x = 100 + 2 * 20
+    out = {t.id: t for t in trk.update(dets((x - 40, 95, 60, 20), (x + 32, 100, 20, 10)), None, DT, SIZE)}
+    if on_course:
+        assert out[1].action is TrackAction.MERGE and out[1].measured_xywh_px is None
+        assert out[2].state is T and out[2].xywh_px == pytest.approx((x + 32, 100, 20, 10))
+    else:
+        assert out[1].action is TrackAction.NEAR and out[1].measured_xywh_px == pytest.approx((x + 32, 100, 20, 10))
+        assert set(out) == {1}
+
+
 def test_a_coasting_track_its_model_looked_for_and_missed_is_not_published() -> None:
     """Car 1's model searched and did not find it (MISSING: under a tree); car 2 has no model to
     look with (None). Both coast, only car 2's prediction is shown; found again, car 1 is."""
@@ -485,6 +506,7 @@ def test_bad_dt_is_refused() -> None:
     (TrackerConfig, "established_share", float("nan"), "None or in [0, 1]"),
     (TrackerConfig, "search_reckon_accel_boxes_s2", -1.0, "None or a finite number >= 0"),
     (TrackerConfig, "search_reckon_slack_boxes", float("inf"), "a finite number >= 0"),
+    (TrackerConfig, "merge_near_on_course", 1, "a bool"),
     (AssociationConfig, "overlap_th", 1.0, "in (0, 1)"),
     (AssociationConfig, "merge_near_ahead", "yes", "a bool"),
     (AssociationConfig, "split_resize_max_area_ratio", 0.5, "a number >= 1 (inf: no limit)"),

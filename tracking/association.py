@@ -33,8 +33,10 @@ detection, in this order (each step sees only what the earlier ones left free):
    the persistency rule carried over from an earlier frame); left new, it would be born again
    beside its own track, or claimed by a lost look-alike. With ``merge_near_ahead`` such a
    track takes a detection clear of the blob it lies in only ahead of it along its
-   ``heading``: behind it, in a convoy, is the next car. ``associate``'s ``near_ok`` leaves
-   some tracks out of this step (the tracker's scan restorations on probation).
+   ``heading``: behind it, in a convoy, is the next car; ``near_course`` (the tracker's: where
+   the car's course since its last detection can have taken it) narrows that to where it can
+   be: ahead by more than a car can drive is the car in front. ``associate``'s ``near_ok``
+   leaves some tracks out of this step (the tracker's scan restorations on probation).
 6. Weak: NA for the track; for the detection, NA too unless ``weak_blocks_birth``.
 7. What is left is NA: a new candidate.
 """
@@ -139,13 +141,15 @@ def _behind_merge(action: np.ndarray, track_det: np.ndarray, d: np.ndarray, ct: 
 
 
 def associate(det_xywh_px: np.ndarray, trk_xywh_px: np.ndarray, config: AssociationConfig,
-              near_ok: np.ndarray | None = None, heading: np.ndarray | None = None) -> Association:
+              near_ok: np.ndarray | None = None, heading: np.ndarray | None = None,
+              near_course: np.ndarray | None = None) -> Association:
     """Flags and their resolution between this frame's detections and the predicted track boxes.
 
     ``near_ok`` (per track, default all): the tracks that may take a near detection (step 5).
     ``heading`` (tracks, 2; NaN rows for unknown, default all unknown): the direction each
     track's vehicle travels in the image, which decides what lies ahead of a track left in a
-    Merge (``merge_near_ahead``)."""
+    Merge (``merge_near_ahead``). ``near_course`` (tracks, dets; default all True): the
+    detections a track left in a Merge may take as near ones."""
     d = np.asarray(det_xywh_px, float).reshape(-1, 4)
     t = np.asarray(trk_xywh_px, float).reshape(-1, 4)
     r_d, r_t = overlap_ratios(d, t)
@@ -195,6 +199,8 @@ def associate(det_xywh_px: np.ndarray, trk_xywh_px: np.ndarray, config: Associat
         near = (dist <= config.near_gate) & (size > 0) & free_t[:, None] & new_d[None, :]
         if config.merge_near_ahead:
             near &= ~_behind_merge(action, track_det, d, ct, cd, heading)
+        if near_course is not None:
+            near &= np.asarray(near_course, bool).reshape(len(t), len(d)) | (action != TrackAction.MERGE)[:, None]
         if near_ok is not None:
             near &= np.asarray(near_ok, bool).reshape(-1, 1)
         assign(_greedy(-dist, near), TrackAction.NEAR)

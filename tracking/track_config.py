@@ -269,6 +269,16 @@ class TrackerConfig:
     # cost IDF1 (18.55): not done. None: never.
     search_reckon_accel_boxes_s2: float | None = 2.0
     search_reckon_slack_boxes: float = 0.5
+    # A track left in a Merge (its car's blob merged with a neighbour's) takes a near detection
+    # clear of that blob only where the same course allows (the search_reckon_* bound): further
+    # ahead is the car in front. pan-convoy seed 4, frame 384: car 2's track, in a Merge for two
+    # frames, took car 1's detection 1.6 box lengths ahead as it came back into view, and the
+    # convoy's IDs shifted one car back (three switches). 28 runs against it off: look-alike
+    # switches pan-convoy 8 -> 5 and occlusion 54 -> 48 over their 8 seeds, but busy 120 -> 129
+    # (182 both), MOTA summed 15.53 -> 15.46, IDF1 18.90 -> 18.80, re-captured within 15 frames
+    # 150 -> 147; egtest01, truck4 and busy's single target unchanged. Every near take, not only
+    # a Merge's, lost egtest01's car (recall 0.10). Needs search_reckon_accel_boxes_s2.
+    merge_near_on_course: bool = True
     # A lost target may claim a tentative track also in the frame that confirms it (it is
     # shown only from the end of that frame). Confirmation takes two detections, so without
     # this a returning car whose first box the lost model refused was shown under a new ID
@@ -316,6 +326,7 @@ class TrackerConfig:
                  "None or a finite number >= 0")
         _require(self, "search_reckon_slack_boxes", _finite(self.search_reckon_slack_boxes)
                  and self.search_reckon_slack_boxes >= 0, "a finite number >= 0")
+        _require(self, "merge_near_on_course", isinstance(self.merge_near_on_course, bool), "a bool")
         _require(self, "max_heading_deg", _finite(self.max_heading_deg) and 0 <= self.max_heading_deg <= 180,
                  "in [0, 180]")
         _require(self, "heading_min_speed_px", _finite(self.heading_min_speed_px) and self.heading_min_speed_px >= 0,

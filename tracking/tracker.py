@@ -212,15 +212,30 @@ def _established(e: _Entry, cfg: TrackerConfig) -> bool:
     return cfg.established_share is not None and e.n_detected >= cfg.established_share * e.age
 
 
-def _off_course(e: _Entry, find_xywh_px: np.ndarray, dt_s: float, cfg: TrackerConfig) -> bool:
-    """Is a search's find further from the dead-reckoned centre than the car could have got
-    since its last detection (``search_reckon_slack_boxes``, ``search_reckon_accel_boxes_s2``)?"""
+def _centre(xywh_px) -> np.ndarray:
+    b = np.asarray(xywh_px, float).reshape(4)
+    return b[:2] + b[2:] / 2
+
+
+def _course_bound_px(e: _Entry, dt_s: float, cfg: TrackerConfig) -> float:
+    """How far from its dead-reckoned centre the car can be by now (``search_reckon_slack_boxes``
+    plus ``search_reckon_accel_boxes_s2`` · t² / 2 box lengths); inf where that is not known
+    (no travel velocity yet, or the gate off)."""
     if cfg.search_reckon_accel_boxes_s2 is None or e.travel_v is None or e.reckon_xy_px is None:
-        return False
+        return math.inf
     t_s = e.undetected_s + dt_s
     length_px = max(float(np.max(e.filt.wh_px)), 1.0)
-    allowed_px = length_px * (cfg.search_reckon_slack_boxes + 0.5 * cfg.search_reckon_accel_boxes_s2 * t_s * t_s)
-    return float(np.linalg.norm(find_xywh_px[:2] + find_xywh_px[2:] / 2 - e.reckon_xy_px)) > allowed_px
+    return length_px * (cfg.search_reckon_slack_boxes + 0.5 * cfg.search_reckon_accel_boxes_s2 * t_s * t_s)
+
+
+def _on_course(entries: list[_Entry], centres_xy_px: np.ndarray, dt_s: float, cfg: TrackerConfig) -> np.ndarray:
+    """(entries, centres): could each entry's car be at each centre, given its course since its
+    last detection (:func:`_course_bound_px`)?"""
+    c = np.asarray(centres_xy_px, float).reshape(-1, 2)
+    bound = np.array([_course_bound_px(e, dt_s, cfg) for e in entries], float)
+    reckon = np.array([e.reckon_xy_px if e.reckon_xy_px is not None else (0.0, 0.0) for e in entries],
+                      float).reshape(-1, 2)
+    return np.isinf(bound)[:, None] | (np.linalg.norm(c[None, :, :] - reckon[:, None, :], axis=2) <= bound[:, None])
 
 
 def _detected(e: _Entry) -> bool:
@@ -285,7 +300,11 @@ class Tracker:
         # a position-only search or a fragment can turn round (pan-convoy seed 2, frame 196).
         heading = np.array([e.filt.velocity_px_s if e.travel_v is None else e.travel_v for e in self._entries],
                            float).reshape(-1, 2)
-        assoc = associate(det, boxes, cfg.association, near_ok, heading)
+        # A track left in a Merge takes a near detection only where its car can have got: ahead
+        # of it by more than that is the car in front (pan-convoy seed 4, frame 384).
+        centres = det[:, :2] + det[:, 2:] / 2
+        near_course = _on_course(self._entries, centres, float(dt_s), cfg) if cfg.merge_near_on_course else None
+        assoc = associate(det, boxes, cfg.association, near_ok, heading, near_course)
 
         live, removed, dropped = [], [], []
         for i, (e, act, j) in enumerate(zip(self._entries, assoc.track_action, assoc.track_det)):
@@ -312,7 +331,7 @@ class Tracker:
                     if len(others) and iou_matrix(np.asarray(found, float).reshape(1, 4), others).max() >= (
                             cfg.search_exclusive_iou):
                         found, looked = None, True
-                if found is not None and _off_course(e, np.asarray(found, float).reshape(4), float(dt_s), cfg):
+                if found is not None and not _on_course([e], _centre(found), float(dt_s), cfg)[0, 0]:
                     found, looked = None, True  # the occluder or the ground the car went behind
                 if found is not None:
                     box, e.searched = np.asarray(found, float).reshape(4), True
