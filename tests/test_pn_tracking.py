@@ -169,10 +169,11 @@ def test_a_convoy_car_merged_with_the_one_ahead_does_not_take_the_id_of_the_car_
     in the Merge, took the nearest new detection within the near gate: car 8's, behind it, and
     the two swapped IDs by frame 187. With ``AssociationConfig.merge_near_ahead`` (a detection
     clear of the blob only ahead of the track) both keep their IDs; the premise is checked
-    without it."""
+    without it and without ``TrackerConfig.merge_near_on_course`` (which refuses car 8's
+    detection too: it lies off car 7's course)."""
     own = PipelineConfig()
-    any_near = replace(own, tracker=replace(own.tracker, association=replace(own.tracker.association,
-                                                                             merge_near_ahead=False)))
+    any_near = replace(own, tracker=replace(own.tracker, merge_near_on_course=False, association=replace(
+        own.tracker.association, merge_near_ahead=False)))
     (rows, rows_before), gt = _fly_each(scenarios.build("pan-convoy", seed=1, n_frames=192), (own, any_near))
     span = range(150, 192)
     for vid in (7, 8):
