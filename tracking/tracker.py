@@ -212,9 +212,9 @@ def _established(e: _Entry, cfg: TrackerConfig) -> bool:
     return cfg.established_share is not None and e.n_detected >= cfg.established_share * e.age
 
 
-def _centre(xywh_px) -> np.ndarray:
-    b = np.asarray(xywh_px, float).reshape(4)
-    return b[:2] + b[2:] / 2
+def _centres(xywh_px) -> np.ndarray:
+    b = np.asarray(xywh_px, float).reshape(-1, 4)
+    return b[:, :2] + b[:, 2:] / 2
 
 
 def _course_bound_px(e: _Entry, dt_s: float, cfg: TrackerConfig) -> float:
@@ -302,8 +302,7 @@ class Tracker:
                            float).reshape(-1, 2)
         # A track left in a Merge takes a near detection only where its car can have got: ahead
         # of it by more than that is the car in front (pan-convoy seed 4, frame 384).
-        centres = det[:, :2] + det[:, 2:] / 2
-        near_course = _on_course(self._entries, centres, float(dt_s), cfg) if cfg.merge_near_on_course else None
+        near_course = _on_course(self._entries, _centres(det), float(dt_s), cfg) if cfg.merge_near_on_course else None
         assoc = associate(det, boxes, cfg.association, near_ok, heading, near_course)
 
         live, removed, dropped = [], [], []
@@ -331,7 +330,7 @@ class Tracker:
                     if len(others) and iou_matrix(np.asarray(found, float).reshape(1, 4), others).max() >= (
                             cfg.search_exclusive_iou):
                         found, looked = None, True
-                if found is not None and not _on_course([e], _centre(found), float(dt_s), cfg)[0, 0]:
+                if found is not None and not _on_course([e], _centres(found), float(dt_s), cfg)[0, 0]:
                     found, looked = None, True  # the occluder or the ground the car went behind
                 if found is not None:
                     box, e.searched = np.asarray(found, float).reshape(4), True
