@@ -4,7 +4,7 @@ import pytest
 
 from tracking.learning.cascade import TargetModel
 from tracking.learning.config import FlowConfig, LearningConfig, NNConfig
-from tracking.learning.flow import median_flow
+from tracking.learning.flow import median_flow, moves_with_ground
 from tracking.learning.search import locate, recapture, search_fn
 from tracking.tracker import MISSING, Track, TrackState
 
@@ -103,6 +103,57 @@ def test_flow_from_a_stale_box_must_land_where_the_target_was_predicted():
         else:
             assert found is None and how == "none"
             np.testing.assert_array_equal(model.last_xywh_px, prediction)
+
+
+def _translation(dx, dy):
+    return np.array([[1.0, 0.0, dx], [0.0, 1.0, dy], [0.0, 0.0, 1.0]])
+
+
+def test_a_flow_moving_with_the_ground_is_told_from_a_travelling_car():
+    last = np.array([100.0, 80.0, 30.0, 16.0])
+    h, dt = _translation(-3.0, -2.0), 0.04  # the camera pans: the ground moves (-3, -2) px a frame
+    with_ground = last + [-3.0, -2.0, 0.0, 0.0]
+    with_car = with_ground + [3.0, 0.0, 0.0, 0.0]  # 75 px/s along x relative to the ground
+    assert moves_with_ground(last, with_ground, h, (75.0, 0.0), dt)
+    assert not moves_with_ground(last, with_car, h, (75.0, 0.0), dt)
+    # The bound is a share of the travel speed: 0.3 x 75 = 22.5 px/s, 0.9 px a frame.
+    assert moves_with_ground(last, with_ground + [0.8, 0, 0, 0], h, (75.0, 0.0), dt)
+    assert not moves_with_ground(last, with_ground + [1.0, 0, 0, 0], h, (75.0, 0.0), dt)
+    # What cannot be told: a car too slow, no travel velocity, no homography, the test off.
+    assert not moves_with_ground(last, with_ground, h, (20.0, 0.0), dt)
+    assert not moves_with_ground(last, with_ground, h, None, dt)
+    assert not moves_with_ground(last, with_ground, None, (75.0, 0.0), dt)
+    assert not moves_with_ground(last, with_ground, h, (75.0, 0.0), dt, FlowConfig(ground_speed_ratio=None))
+
+
+def test_a_stale_flow_that_stays_with_the_ground_while_the_car_travels_is_refused():
+    """occlusion: a car drove under a bridge; its model found nothing and was left at the
+    prediction. A flow from there follows the bridge, which moves with the ground, and the
+    track stopped with it while the car drove on beneath (every seed, frames 600-690)."""
+    rng = np.random.default_rng(3)
+    bg, tgt = ground(rng), car(rng)
+    # The flow's similarity test off and a cascade that accepts nothing: the ground test alone.
+    cfg = LearningConfig(nn=NNConfig(threshold=0.999, gated_threshold=0.999), flow=FlowConfig(min_similarity=0.0))
+    seen = paste(bg, (tgt, (100, 100)))
+    hidden, hidden_next = bg, shift(bg, -3, -2)  # the car gone; the camera pans, the ground moves
+    h, dt = _translation(-3.0, -2.0), 0.04
+    guess = box(tgt, (104, 102))  # where the car was predicted: the bridge lies there now
+    pred = guess + [-3.0 + 3.0, -2.0, 0.0, 0.0]  # carried on with the ground and 75 px/s along x
+    for travel, expect in (((75.0, 0.0), "none"), (None, "flow"), ((20.0, 0.0), "flow")):
+        model = TargetModel.init(seen, box(tgt, (100, 100)), np.random.default_rng(1), cfg)
+        assert locate(model, hidden, None, guess) == (None, "none")  # nothing found: left at the guess
+        np.testing.assert_array_equal(model.last_xywh_px, guess)
+        found, how = locate(model, hidden_next, hidden, pred, stale=True, h_prev_to_cur=h, travel_px_s=travel, dt_s=dt)
+        assert how == expect, travel
+        if how == "flow":  # the ground under the guess, not the car
+            np.testing.assert_allclose(found, guess + [-3.0, -2.0, 0.0, 0.0], atol=0.5)
+    # From a box where the car was seen last frame the flow is the evidence, and is not
+    # tested: a car can stop dead (tested on every flow, busy seed 0's followed car was lost at
+    # a junction: recall 1.00 -> 0.77).
+    model = TargetModel.init(seen, box(tgt, (100, 100)), np.random.default_rng(1), cfg)
+    stopped = paste(shift(bg, -3, -2), (tgt, (97, 98)))
+    found, how = locate(model, stopped, seen, guess, stale=False, h_prev_to_cur=h, travel_px_s=(75.0, 0.0), dt_s=dt)
+    assert how == "flow" and np.abs(found - box(tgt, (97, 98))).max() < 1.0
 
 
 def test_recapture_scans_lost_models_on_one_shared_frame(scene):

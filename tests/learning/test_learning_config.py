@@ -23,6 +23,8 @@ def test_defaults_are_valid_and_frozen():
     (ExpertConfig, "n_iou", 0.7, "p_iou=0.6"),
     (ExpertConfig, "birth_n_iou", 0.7, "p_iou=0.6"),
     (FlowConfig, "win_px", 8, "odd"),
+    (FlowConfig, "ground_speed_ratio", 1.0, "in (0, 1) or None"),
+    (FlowConfig, "ground_min_travel_px_s", -1.0, "a finite number >= 0"),
     (LearningConfig, "min_var_frac", 1.5, "[0, 1]"),
     (LearningConfig, "max_lessons_per_frame", -1, "0 = no limit"),
     (LearningConfig, "max_births_per_frame", 1.5, "an int >= 0"),

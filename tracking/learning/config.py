@@ -275,6 +275,18 @@ class FlowConfig:
     # Relative NN similarity the moved box must reach (0 disables): stops the flow following
     # the background once the target is occluded; Sr = 0.5 means "as close to a negative".
     min_similarity: float = 0.5
+    # A flow from a stale box (one not where the target was seen last frame: the prediction
+    # the model was left at when nothing was found, or a box detections moved the track on
+    # from) that moves with the ground while its car was travelling is refused: slower
+    # relative to the ground than this share of the car's travel speed. From such a box the
+    # flow follows whatever lies at the guess; with a car under a bridge that is the bridge,
+    # and the track stopped with it while the car drove on beneath (occlusion, every seed,
+    # frames 600-690; on seeds 0-2 two thirds of the stale flows' boxes lay on no vehicle,
+    # against a quarter of the others). None: off.
+    ground_speed_ratio: float | None = 0.3
+    # ... for cars travelling at least this fast (px/s, ground-relative; 30 is ~1.2 px a
+    # frame at 25 fps): a slow car's flow cannot be told from the ground's.
+    ground_min_travel_px_s: float = 30.0
 
     def __post_init__(self) -> None:
         _require(self, "grid_n", _int(self.grid_n) and 2 <= self.grid_n <= 50, "an int in [2, 50]")
@@ -285,6 +297,10 @@ class FlowConfig:
                  f"an int in [2, grid_n^2={self.grid_n ** 2}]")
         _require(self, "margin_px", _int(self.margin_px) and self.margin_px >= 0, "an int >= 0")
         _require(self, "min_similarity", _finite(self.min_similarity) and 0 <= self.min_similarity < 1, "in [0, 1)")
+        _require(self, "ground_speed_ratio", self.ground_speed_ratio is None or (
+                 _finite(self.ground_speed_ratio) and 0 < self.ground_speed_ratio < 1), "in (0, 1) or None")
+        _require(self, "ground_min_travel_px_s", _finite(self.ground_min_travel_px_s)
+                 and self.ground_min_travel_px_s >= 0, "a finite number >= 0")
 
 
 @dataclass(frozen=True, slots=True)

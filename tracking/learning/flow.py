@@ -14,9 +14,10 @@ import math
 import cv2
 import numpy as np
 
+from tracking.geometry import apply_homography
 from tracking.learning.config import FlowConfig
 
-__all__ = ["median_flow"]
+__all__ = ["median_flow", "moves_with_ground"]
 
 
 def median_flow(prev_grey: np.ndarray, cur_grey: np.ndarray, box_xywh_px: np.ndarray,
@@ -61,3 +62,26 @@ def median_flow(prev_grey: np.ndarray, cur_grey: np.ndarray, box_xywh_px: np.nda
         return None
     cx, cy = x + w / 2 + d[0], y + h / 2 + d[1]
     return np.array([cx - s * w / 2, cy - s * h / 2, s * w, s * h])
+
+
+def moves_with_ground(last_xywh_px: np.ndarray, moved_xywh_px: np.ndarray, h_prev_to_cur: np.ndarray | None,
+                      travel_px_s: np.ndarray | tuple[float, float] | None, dt_s: float,
+                      config: FlowConfig = FlowConfig()) -> bool:
+    """Did the flow move the box with the ground while its car was travelling?
+
+    True when the car's travel speed is at least ``config.ground_min_travel_px_s`` and the
+    box's motion relative to the ground (its centre's flow less where ``h_prev_to_cur`` sends
+    the centre) is below ``config.ground_speed_ratio`` of it: the flow followed what lies on
+    the ground where the car was (the occluder it went under), not the car. False where that
+    cannot be told (no homography, no travel velocity, ``dt_s`` <= 0, or the test off).
+    """
+    ratio = config.ground_speed_ratio
+    if ratio is None or h_prev_to_cur is None or travel_px_s is None or dt_s <= 0:
+        return False
+    travel = float(np.linalg.norm(np.asarray(travel_px_s, float).reshape(2)))
+    if travel < config.ground_min_travel_px_s:
+        return False
+    last, moved = np.asarray(last_xywh_px, float).reshape(4), np.asarray(moved_xywh_px, float).reshape(4)
+    ground = apply_homography(np.asarray(h_prev_to_cur, float), (last[:2] + last[2:] / 2).reshape(1, 2))[0]
+    relative_px_s = float(np.linalg.norm(moved[:2] + moved[2:] / 2 - ground)) / dt_s
+    return relative_px_s < ratio * travel

@@ -143,9 +143,10 @@ class ModelPool:
         self._scan_cursor = 0
         self._frame = 0  # update() calls, the clock of ``_learnt_at``
         self._dt_s = 0.0  # this frame's time step (begin_frame): detections' flows are per frame
+        self._h: np.ndarray | None = None  # this frame's homography from the last (begin_frame)
         # IDs whose model's last box is not where the target was seen last frame (moved by
         # detections without a lesson: resized, split; or a search found nothing): median flow
-        # from there must pass the Parzen gate (``search.locate``).
+        # from there must pass the Parzen gate and not move with the ground (``search.locate``).
         self._stale: set[int] = set()
         self._learnt_at: dict[int, int] = {}  # track ID -> frame of its last lesson (or birth)
         self.revived: list[int] = []  # IDs restored this frame (claims and scans), see begin_frame
@@ -161,6 +162,7 @@ class ModelPool:
         this frame; ``revived`` then collects this frame's restorations."""
         self.revived = []
         self._dt_s = float(dt_s)
+        self._h = h_prev_to_cur
         # Each once: a scan's restoration is both on probation and a heritage.
         for lt in {id(lt): lt for lt in (*self.lost.values(), *self._probation.values(),
                                          *self._heritage.values())}.values():
@@ -182,7 +184,7 @@ class ModelPool:
     # ------------------------------------------------------------------ tracker seams
 
     def search(self, grey: np.ndarray, prev_grey: np.ndarray | None) -> SearchFn:
-        return search_fn(self.models, grey, prev_grey, frozenset(self._stale))
+        return search_fn(self.models, grey, prev_grey, frozenset(self._stale), self._h, self._dt_s)
 
     def claim(self, grey: np.ndarray) -> ClaimFn:
         rc, nn_thr = self.config.reacquire, self.config.nn.threshold

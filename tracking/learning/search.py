@@ -17,7 +17,7 @@ from typing import Mapping
 import numpy as np
 
 from tracking.learning.cascade import TargetModel
-from tracking.learning.flow import median_flow
+from tracking.learning.flow import median_flow, moves_with_ground
 from tracking.learning.nn import parzen_weight
 from tracking.learning.patches import PreparedFrame, prepare
 from tracking.tracker import MISSING, Missing, SearchFn, Track
@@ -26,13 +26,16 @@ __all__ = ["search_fn", "locate", "recapture"]
 
 
 def locate(model: TargetModel, grey: np.ndarray, prev_grey: np.ndarray | None,
-           predicted_xywh_px: np.ndarray, stale: bool = False) -> tuple[np.ndarray | None, str]:
+           predicted_xywh_px: np.ndarray, stale: bool = False, h_prev_to_cur: np.ndarray | None = None,
+           travel_px_s: tuple[float, float] | None = None, dt_s: float = 0.0) -> tuple[np.ndarray | None, str]:
     """Where the target is in ``grey``: ``(box, "cascade" | "flow")`` or ``(None, "none")``.
 
     ``stale``: ``model.last_xywh_px``, where the median flow starts, is not where the target
     was seen in the previous frame (detections moved the track without a lesson, or nothing
     was found); the flow's result must then pass the cascade's Parzen gate around the
-    prediction too. Updates ``model.last_xywh_px`` (to the box found, else the prediction).
+    prediction too, and must not move with the ground (``h_prev_to_cur``) while the car
+    travels at ``travel_px_s`` (:func:`~tracking.learning.flow.moves_with_ground`). Updates
+    ``model.last_xywh_px`` (to the box found, else the prediction).
     """
     pred = np.asarray(predicted_xywh_px, float).reshape(4)
     centre = pred[:2] + pred[2:] / 2
@@ -46,6 +49,7 @@ def locate(model: TargetModel, grey: np.ndarray, prev_grey: np.ndarray | None,
         # the evidence, and beats a prediction gone wrong (a car stopping at a junction).
         nn = model.config.nn
         if (moved is not None and (not stale or parzen_weight(moved, at, nn.parzen_sigma)[0] >= nn.parzen_min_weight)
+                and not (stale and moves_with_ground(model.last_xywh_px, moved, h_prev_to_cur, travel_px_s, dt_s, fc))
                 and (fc.min_similarity == 0 or model.similarity(grey, moved) >= fc.min_similarity)):
             box, how = moved, "flow"
     if box is None:
@@ -55,16 +59,19 @@ def locate(model: TargetModel, grey: np.ndarray, prev_grey: np.ndarray | None,
 
 
 def search_fn(models: Mapping[int, TargetModel], grey: np.ndarray, prev_grey: np.ndarray | None = None,
-              stale: AbstractSet[int] = frozenset()) -> SearchFn:
+              stale: AbstractSet[int] = frozenset(), h_prev_to_cur: np.ndarray | None = None,
+              dt_s: float = 0.0) -> SearchFn:
     """A ``SearchFn`` for this frame: tracks without a model get None, tracks whose model finds
     nothing MISSING; ``stale``: the IDs whose model's last box is not where the target was seen
-    last frame (see :func:`locate`)."""
+    last frame; ``h_prev_to_cur``, ``dt_s``: this frame's homography and time step (see
+    :func:`locate`)."""
 
     def search(track: Track) -> np.ndarray | Missing | None:
         model = models.get(track.id)
         if model is None:
             return None
-        box = locate(model, grey, prev_grey, np.asarray(track.xywh_px, float), track.id in stale)[0]
+        box = locate(model, grey, prev_grey, np.asarray(track.xywh_px, float), track.id in stale, h_prev_to_cur,
+                     track.travel_velocity_px_s, dt_s)[0]
         return MISSING if box is None else box
 
     return search
