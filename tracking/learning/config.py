@@ -284,8 +284,8 @@ class FlowConfig:
     # frames 600-690; on seeds 0-2 two thirds of the stale flows' boxes lay on no vehicle,
     # against a quarter of the others). None: off.
     ground_speed_ratio: float | None = 0.3
-    # ... for cars travelling at least this fast (px/s, ground-relative; 30 is ~1.2 px a
-    # frame at 25 fps): a slow car's flow cannot be told from the ground's.
+    # The test applies to cars travelling at least this fast (px/s, ground-relative; 30 is
+    # ~1.2 px a frame at 25 fps): a slow car's flow cannot be told from the ground's.
     ground_min_travel_px_s: float = 30.0
 
     def __post_init__(self) -> None:

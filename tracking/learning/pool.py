@@ -143,7 +143,7 @@ class ModelPool:
         self._scan_cursor = 0
         self._frame = 0  # update() calls, the clock of ``_learnt_at``
         self._dt_s = 0.0  # this frame's time step (begin_frame): detections' flows are per frame
-        self._h: np.ndarray | None = None  # this frame's homography from the last (begin_frame)
+        self._h: np.ndarray | None = None  # last frame -> this frame's homography (begin_frame)
         # IDs whose model's last box is not where the target was seen last frame (moved by
         # detections without a lesson: resized, split; or a search found nothing): median flow
         # from there must pass the Parzen gate and not move with the ground (``search.locate``).

@@ -3,7 +3,8 @@
 ``search_fn(models, grey, prev_grey)`` builds the callable the tracker hands every confirmed
 track the association did not correct: the cascade near the Kalman prediction (at the size
 the model last learnt, so searches cannot walk the box size away), else median
-flow from the model's last box (vetted by NN similarity), else ``MISSING`` (looked, not
+flow from the model's last box (vetted by NN similarity; from a stale box also by the
+Parzen gate and :func:`~tracking.learning.flow.moves_with_ground`), else ``MISSING`` (looked, not
 found: the tracker does not publish the coasting prediction then). It records the outcome
 as the model's ``last_xywh_px`` (the prediction when nothing was found), which is where next
 frame's median flow starts. It never learns: only association "Object" decisions do.
