@@ -148,8 +148,8 @@ def test_a_stale_flow_that_stays_with_the_ground_while_the_car_travels_is_refuse
         if how == "flow":  # the ground under the guess, not the car
             np.testing.assert_allclose(found, guess + [-3.0, -2.0, 0.0, 0.0], atol=0.5)
     # From a box where the car was seen last frame the flow is the evidence, and is not
-    # tested: a car can stop dead (tested on every flow, busy seed 0's followed car was lost at
-    # a junction: recall 1.00 -> 0.77).
+    # tested: a car can stop dead (with every flow tested, busy seed 0's followed car was lost:
+    # recall 1.00 -> 0.77).
     model = TargetModel.init(seen, box(tgt, (100, 100)), np.random.default_rng(1), cfg)
     stopped = paste(shift(bg, -3, -2), (tgt, (97, 98)))
     found, how = locate(model, stopped, seen, guess, stale=False, h_prev_to_cur=h, travel_px_s=(75.0, 0.0), dt_s=dt)
