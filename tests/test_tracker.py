@@ -272,6 +272,65 @@ def test_a_small_near_blob_pulls_the_track_only_to_reach_it_and_keeps_its_size(c
         assert a.xywh_px[2] < 40.0  # the fragment's size leaks into the track's
 
 
+def _into_occluder(config: TrackerConfig, leftward: bool) -> tuple[list[Track], list[float]]:
+    """A 30x14 car at 2.5 px/frame (75 px/s) drives behind an occluder whose near edge is at x
+    = 250 (still camera): only the part of it short of the edge is detected, with its corners'
+    flow, until it is gone. Rightward it comes from x = 100; leftward, the picture is mirrored
+    about the edge (it comes from x = 400). The tracks of every frame, and the car's true centre x."""
+    trk, seen, truth = Tracker(config), [], []
+    for k in range(70):
+        x0 = 100.0 + 2.5 * k
+        x1 = min(x0 + 30.0, 250.0)
+        if leftward:
+            x0, x1 = 500.0 - x1, 500.0 - x0
+        blob = [(x0, 200.0, x1 - x0, 14.0)] if x1 - x0 >= 3.0 else []
+        d = Detections(np.array(blob, float).reshape(-1, 4), np.ones(len(blob)), np.full(len(blob), 5),
+                       np.tile([-2.5 if leftward else 2.5, 0.0], (len(blob), 1)))
+        (t,) = trk.update(d, shift(0, 0), DT, SIZE)
+        seen.append(t)
+        centre_x = 115.0 + 2.5 * k
+        truth.append(500.0 - centre_x if leftward else centre_x)
+    return seen, truth
+
+
+@pytest.mark.parametrize("leftward", [False, True])
+def test_a_car_going_behind_an_occluder_keeps_its_size(leftward: bool) -> None:
+    # From frame 49 the car's rear alone is seen, an Object down to 0.7 of the track's width,
+    # then a lone Split, down to 3 px by frame 59; then nothing. Kept at its size, the box only
+    # holds the sliver and coasts on around the car; resized to the sliver, it shrinks (the
+    # gates that scale with it, near and course, shrink too) and its centre falls further back.
+    kept, truth = _into_occluder(TrackerConfig(), leftward)
+    resized, _ = _into_occluder(TrackerConfig(hide_shrink_ratio=None), leftward)
+    assert [t.action for t in kept[53:59]] == [TrackAction.RESIZE] * 6
+    assert min(t.xywh_px[2] for t in kept) > 25.0
+    assert resized[-1].xywh_px[2] < 17.0
+    # How far the track's centre is behind the car's, along its travel.
+    lag = lambda t, x: (-1.0 if leftward else 1.0) * (x - (t.xywh_px[0] + t.xywh_px[2] / 2))
+    assert lag(kept[-1], truth[-1]) < 5.0  # 11 frames after the car was gone
+    assert lag(resized[-1], truth[-1]) > lag(kept[-1], truth[-1]) + 2.0
+
+
+@pytest.mark.parametrize("car_offset_px", [0.0, 18.0])
+def test_a_track_too_large_for_its_car_still_shrinks(car_offset_px: float) -> None:
+    # Born on a 60 px blob (the car and another in line, parted since): from frame 20 only the
+    # 24 px car is seen, inside the track. At the track's rear (offset 0), it could be a car
+    # going behind something, which takes the time to travel its length, 60 px at 75 px/s (24
+    # frames); a blob still that small after it is the car's size, and the track resizes
+    # toward it. Anywhere else (offset 18 px, past a quarter of the length) it resizes at once.
+    trk, sizes = Tracker(), []
+    for k in range(90):
+        x0 = 100.0 + 2.5 * k
+        blob = (x0, 200.0, 60.0, 14.0) if k < 20 else (x0 + car_offset_px, 200.0, 24.0, 14.0)
+        d = Detections(np.array([blob], float), np.ones(1), np.full(1, 5), np.array([[2.5, 0.0]]))
+        (t,) = trk.update(d, shift(0, 0), DT, SIZE)
+        sizes.append(t.xywh_px[2])
+    if car_offset_px == 0.0:
+        assert min(sizes[20:40]) > 59.0  # kept while it could be a car going behind something
+    else:
+        assert sizes[25] < 50.0
+    assert sizes[-1] < 30.0
+
+
 def test_search_seam_feeds_coasting_tracks() -> None:
     calls: list[Track] = []
 
@@ -495,6 +554,8 @@ def test_bad_dt_is_refused() -> None:
     (TrackerConfig, "heading_min_speed_px", float("inf"), "a finite number >= 0"),
     (TrackerConfig, "contain_fragments", 1, "a bool"),
     (TrackerConfig, "contain_resize", 1, "a bool"),
+    (TrackerConfig, "hide_shrink_ratio", 1.0, "None or in (0, 1)"),
+    (TrackerConfig, "hide_rear_tolerance_boxes", -0.1, "in [0, 1]"),
     (TrackerConfig, "duplicate_keeps_whole", 1, "a bool"),
     (TrackerConfig, "claim_when_confirmed", 1, "a bool"),
     (TrackerConfig, "unseen_grace_frames", -1, "an int >= 0"),

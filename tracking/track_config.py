@@ -221,6 +221,26 @@ class TrackerConfig:
     # eight identical cars after a pan away come out in another order). Only the shrinking
     # (Split) case: MOTA 10.33; only the growing (Merge) case: 10.54.
     contain_resize: bool = True
+    # A lone resized blob shorter, along the track's travel, than this share of the track's
+    # length, and with its rear at the track's rear, is most likely the car going behind
+    # something (a bridge, a tree), nose first: only its rear is seen, and resizing to it
+    # shrank the track and pulled its centre, so its velocity, back (occlusion seed 0, car 2,
+    # frames 591-597: 29 -> 15 px, 75 -> 56 px/s, and the car came out 25 px ahead of its
+    # coasting track under a new ID). The size is kept and the box moved only as far as it
+    # must to hold the blob, as for a fragment, for as long as the car takes to travel its own
+    # length at its travel speed; a blob still that short after it is the car's own length (a
+    # track left too long by two cars in a line). None: every lone blob resizes. 44 runs (the
+    # 28 usual, occlusion seeds 8-15, busy 4-7, pan-convoy 8-11; full system), None -> 0.6:
+    # MOTA summed 21.55 -> 21.98 (occlusion 4.29 -> 5.00, busy 1.65 -> 1.59), IDF1 27.15 ->
+    # 27.20, re-captured within 15 frames 249 -> 274, look-alike switches 352 -> 354; egtest01
+    # and truck4 unchanged. Judged by area instead of length (a blob under 0.6 of the track's
+    # area), it kept the size in 881 frames on cars in full view on busy seed 0 against 14 on
+    # cars partly hidden, and tracks left too large stayed so (busy MOTA 1.65 -> 1.06).
+    hide_shrink_ratio: float | None = 0.6
+    # How near the track's rear the blob's must be, in track lengths: a track left too large
+    # holds the car still detected anywhere in it (busy seed 0, frames 190-205: a 19x41 track
+    # on an 11x18 car at its front).
+    hide_rear_tolerance_boxes: float = 0.25
     # Two confirmed tracks whose overlap covers this share of the smaller box are one target:
     # the larger stays if it is at most association.resize_max_area_ratio times the smaller (a
     # vehicle, with a sliver of it or one passing it inside), else (a merge of several) the
@@ -319,6 +339,10 @@ class TrackerConfig:
                  "a finite number > 0 (> 1 disables)")
         _require(self, "contain_fragments", isinstance(self.contain_fragments, bool), "a bool")
         _require(self, "contain_resize", isinstance(self.contain_resize, bool), "a bool")
+        _require(self, "hide_shrink_ratio", self.hide_shrink_ratio is None or (
+                 _finite(self.hide_shrink_ratio) and 0 < self.hide_shrink_ratio < 1), "None or in (0, 1)")
+        _require(self, "hide_rear_tolerance_boxes", _finite(self.hide_rear_tolerance_boxes)
+                 and 0 <= self.hide_rear_tolerance_boxes <= 1, "in [0, 1]")
         _require(self, "search_exclusive_iou", self.search_exclusive_iou is None or (
                  _finite(self.search_exclusive_iou) and 0 < self.search_exclusive_iou <= 1), "None or in (0, 1]")
         _require(self, "search_reckon_accel_boxes_s2", self.search_reckon_accel_boxes_s2 is None or (

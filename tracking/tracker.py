@@ -142,6 +142,7 @@ class _Entry:
     unseen: bool = False  # searched and not found for more than unseen_grace_frames frames in a row
     missed_looks: int = 0  # frames in a row its search looked and did not find it
     reckon_xy_px: np.ndarray | None = None  # its centre at the last detection, moved on at travel_v since
+    hiding_s: float = 0.0  # time its lone blobs have come in under hide_shrink_ratio of its length, in a row
 
     def view(self, window: int) -> Track:
         travel = None if self.travel_v is None else (float(self.travel_v[0]), float(self.travel_v[1]))
@@ -210,6 +211,40 @@ def _unlike(a_xywh_px: np.ndarray, b_xywh_px: np.ndarray, max_area_ratio: float)
 def _established(e: _Entry, cfg: TrackerConfig) -> bool:
     """Motion detections measured the track in ``established_share`` of its frames or more."""
     return cfg.established_share is not None and e.n_detected >= cfg.established_share * e.age
+
+
+def _extent_along(xywh_px: np.ndarray, u: np.ndarray) -> tuple[float, float]:
+    """(rear, length) of a box along the unit direction ``u``: the least of its corners'
+    projections on ``u``, and the box's extent along it."""
+    x, y, w, h = (float(v) for v in np.asarray(xywh_px, float).reshape(4))
+    rear = min(x * u[0], (x + w) * u[0]) + min(y * u[1], (y + h) * u[1])
+    return rear, abs(u[0]) * w + abs(u[1]) * h
+
+
+def _hiding_time_s(e: _Entry, dt_s: float, cfg: TrackerConfig) -> float:
+    """How long the car takes to go behind something: its box's length along its travel at its
+    travel speed; 0 when it has none, or moves under ``heading_min_speed_px`` a frame."""
+    if e.travel_v is None:
+        return 0.0
+    speed_px_s = float(np.linalg.norm(e.travel_v))
+    if speed_px_s * dt_s < max(cfg.heading_min_speed_px, 1e-9):
+        return 0.0
+    return _extent_along(e.filt.xywh_px, e.travel_v / speed_px_s)[1] / speed_px_s
+
+
+def _going_behind(track_xywh_px: np.ndarray, blob_xywh_px: np.ndarray, travel_px_s: np.ndarray | None,
+                  cfg: TrackerConfig) -> bool:
+    """The blob is what a car going behind something, nose first, leaves in view: shorter along
+    its travel than ``hide_shrink_ratio`` of the track's length, and its rear within
+    ``hide_rear_tolerance_boxes`` of that length from the track's rear. A blob only narrower
+    than the track across its travel is not (occlusion seed 0: 31x9 px blobs in 35x17 px
+    tracks of cars in full view). False without a travel direction."""
+    if cfg.hide_shrink_ratio is None or travel_px_s is None or not np.any(travel_px_s):
+        return False
+    u = np.asarray(travel_px_s, float) / float(np.linalg.norm(travel_px_s))
+    rear_t, length_t = _extent_along(track_xywh_px, u)
+    rear_b, length_b = _extent_along(blob_xywh_px, u)
+    return length_b < cfg.hide_shrink_ratio * length_t and abs(rear_b - rear_t) <= cfg.hide_rear_tolerance_boxes * length_t
 
 
 def _centres(xywh_px) -> np.ndarray:
@@ -342,8 +377,13 @@ class Tracker:
             # A motion detection's corners move with the vehicle whatever part of it the blob
             # holds: their flow measures the velocity (a search's box has none).
             v_meas = det_flow[j] / dt_s if box is not None and not e.searched and dt_s > 0 else None
-            if part and not e.searched and cfg.contain_fragments:
-                # No search confirmed it: only part of the target (or a blob around it) was seen.
+            shrunk = (box is not None and e.action is TrackAction.RESIZE and not e.searched
+                      and _going_behind(e.filt.xywh_px, box, e.travel_v, cfg))
+            e.hiding_s = e.hiding_s + float(dt_s) if shrunk else 0.0
+            hiding = shrunk and e.hiding_s <= _hiding_time_s(e, float(dt_s), cfg) + 1e-9
+            if (part and not e.searched and cfg.contain_fragments) or hiding:
+                # No search confirmed it: only part of the target (or a blob around it) was seen,
+                # or the part of a car going behind something (hide_shrink_ratio).
                 e.filt.correct(shift_to_contain(e.filt.xywh_px, box), update_size=False, velocity_px_s=v_meas)
             elif box is not None and e.action is TrackAction.RESIZE and not e.searched and cfg.contain_resize:
                 e.filt.correct_resized(box, velocity_px_s=v_meas)  # moved only as far as its new size must
