@@ -231,9 +231,9 @@ class TrackerConfig:
     # length at its travel speed; a blob still that short after it is the car's own length (a
     # track left too long by two cars in a line). None: every lone blob resizes. 44 runs (the
     # 28 usual, occlusion seeds 8-15, busy 4-7, pan-convoy 8-11; full system), None -> 0.6:
-    # MOTA summed 21.55 -> 21.98 (occlusion 4.29 -> 5.00, busy 1.65 -> 1.59), IDF1 27.15 ->
-    # 27.20, re-captured within 15 frames 249 -> 274, look-alike switches 352 -> 354; egtest01
-    # and truck4 unchanged. Judged by area instead of length (a blob under 0.6 of the track's
+    # MOTA summed 21.55 -> 21.98 (occlusion 4.29 -> 5.00, busy 1.65 -> 1.59, orbit 2.08 ->
+    # 1.89), IDF1 27.15 -> 27.20, re-captured within 15 frames 249 -> 274, look-alike switches
+    # 352 -> 354; egtest01 and truck4 unchanged. Judged by area instead of length (a blob under 0.6 of the track's
     # area), it kept the size in 881 frames on cars in full view on busy seed 0 against 14 on
     # cars partly hidden, and tracks left too large stayed so (busy MOTA 1.65 -> 1.06).
     hide_shrink_ratio: float | None = 0.6
