@@ -295,8 +295,8 @@ def _into_occluder(config: TrackerConfig, leftward: bool) -> tuple[list[Track], 
 
 @pytest.mark.parametrize("leftward", [False, True])
 def test_a_car_going_behind_an_occluder_keeps_its_size(leftward: bool) -> None:
-    # From frame 49 the car's rear alone is seen, an Object down to 0.7 of the track's width,
-    # then a lone Split, down to 3 px by frame 59; then nothing. Kept at its size, the box only
+    # From frame 49 the car's rear alone is seen: an Object while 0.7 of the track's width or
+    # more shows, then a lone Split, down to 5 px at frame 58; then nothing. Kept at its size, the box only
     # holds the sliver and coasts on around the car; resized to the sliver, it shrinks (the
     # gates that scale with it, near and course, shrink too) and its centre falls further back.
     kept, truth = _into_occluder(TrackerConfig(), leftward)
