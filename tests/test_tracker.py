@@ -296,9 +296,10 @@ def _into_occluder(config: TrackerConfig, leftward: bool) -> tuple[list[Track], 
 @pytest.mark.parametrize("leftward", [False, True])
 def test_a_car_going_behind_an_occluder_keeps_its_size(leftward: bool) -> None:
     # From frame 49 the car's rear alone is seen: an Object while 0.7 of the track's width or
-    # more shows, then a lone Split, down to 5 px at frame 58; then nothing. Kept at its size, the box only
-    # holds the sliver and coasts on around the car; resized to the sliver, it shrinks (the
-    # gates that scale with it, near and course, shrink too) and its centre falls further back.
+    # more shows, then a lone Split, down to 5 px at frame 58; then nothing. Kept at its size,
+    # the box only holds the sliver and coasts on around the car; resized to the sliver, it
+    # shrinks (the gates that scale with it, near and course, shrink too) and its centre falls
+    # further back.
     kept, truth = _into_occluder(TrackerConfig(), leftward)
     resized, _ = _into_occluder(TrackerConfig(hide_shrink_ratio=None), leftward)
     assert [t.action for t in kept[53:59]] == [TrackAction.RESIZE] * 6

@@ -244,7 +244,8 @@ def _going_behind(track_xywh_px: np.ndarray, blob_xywh_px: np.ndarray, travel_px
     u = np.asarray(travel_px_s, float) / float(np.linalg.norm(travel_px_s))
     rear_t, length_t = _extent_along(track_xywh_px, u)
     rear_b, length_b = _extent_along(blob_xywh_px, u)
-    return length_b < cfg.hide_shrink_ratio * length_t and abs(rear_b - rear_t) <= cfg.hide_rear_tolerance_boxes * length_t
+    return (length_b < cfg.hide_shrink_ratio * length_t
+            and abs(rear_b - rear_t) <= cfg.hide_rear_tolerance_boxes * length_t)
 
 
 def _centres(xywh_px) -> np.ndarray:
