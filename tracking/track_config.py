@@ -233,9 +233,10 @@ class TrackerConfig:
     # 28 usual, occlusion seeds 8-15, busy 4-7, pan-convoy 8-11; full system), None -> 0.6:
     # MOTA summed 21.55 -> 21.98 (occlusion 4.29 -> 5.00, busy 1.65 -> 1.59, orbit 2.08 ->
     # 1.89), IDF1 27.15 -> 27.20, re-captured within 15 frames 249 -> 274, look-alike switches
-    # 352 -> 354; egtest01 and truck4 unchanged. Judged by area instead of length (a blob under 0.6 of the track's
-    # area), it kept the size in 881 frames on cars in full view on busy seed 0 against 14 on
-    # cars partly hidden, and tracks left too large stayed so (busy MOTA 1.65 -> 1.06).
+    # 352 -> 354; egtest01 and truck4 unchanged. Judged by area instead of length (a blob
+    # under 0.6 of the track's area), it kept the size on busy seed 0 in 881 frames where the
+    # blob lay on no partly hidden car (a car in full view, or none) against 14 where it did,
+    # and tracks left too large stayed so (busy MOTA 1.65 -> 1.06).
     hide_shrink_ratio: float | None = 0.6
     # How near the track's rear the blob's must be, in track lengths: a track left too large
     # holds the car still detected anywhere in it (busy seed 0, frames 190-205: a 19x41 track
