@@ -44,6 +44,7 @@ _positive_int, _nonneg_int = _int_at_least(1), _int_at_least(0)
 
 
 def _build_parser() -> argparse.ArgumentParser:
+    from companion import cli_logs
     from sitl.scenarios import names
 
     p = _Parser(
@@ -92,11 +93,9 @@ def _build_parser() -> argparse.ArgumentParser:
         "Default otherwise; with --mavlink a sim: source then follows its script instead of the telemetry",
     )
     p.add_argument(
-        "--tracks-out", type=Path, default=None, metavar="FILE",
+        "--tracks-out", type=cli_logs.output_file, default=None, metavar="FILE",
         help="write confirmed tracks as MOTChallenge CSV (frame,id,x,y,w,h,conf,-1,-1,-1; frame 1-based in source order)",
     )
-    from companion import cli_logs
-
     cli_logs.add_log_options(p, _int_at_least)
     sub = p.add_subparsers(dest="command", metavar="COMMAND")
     cli_logs.add_commands(sub)

@@ -9,10 +9,22 @@ import json
 import sys
 from pathlib import Path
 
-__all__ = ["add_log_options", "make_recorder", "add_commands", "run_command", "COMMANDS"]
+__all__ = ["add_log_options", "make_recorder", "add_commands", "run_command", "output_file", "COMMANDS"]
 
 COMMANDS = ("review", "replay", "log")
 EXIT_OK, EXIT_FAILURE, EXIT_USAGE = 0, 1, 2
+
+
+def output_file(text: str) -> Path:
+    """An argparse type for a file the command will write: refused at once, naming the option,
+    when its directory is missing or it names a directory, rather than after the work is done."""
+    path = Path(text)
+    if path.is_dir():
+        raise argparse.ArgumentTypeError(f"{text!r} is a directory; give a file name")
+    parent = path.parent
+    if not parent.is_dir():
+        raise argparse.ArgumentTypeError(f"cannot write {text!r}: directory {str(parent)!r} does not exist")
+    return path
 
 
 def add_log_options(p: argparse.ArgumentParser, int_at_least) -> None:
@@ -55,10 +67,10 @@ def add_commands(sub) -> None:
         "as truncated. Simulated flights are scored against /sim/ground_truth with bench.score's metrics.")
     rv.add_argument("flight", type=Path, metavar="FLIGHT.mcap")
     rv.add_argument("--json", action="store_true", help="print the summary as one JSON object")
-    rv.add_argument("--tracks-out", type=Path, default=None, metavar="FILE", help="write the published tracks as MOTChallenge CSV")
-    rv.add_argument("--plot", type=Path, default=None, metavar="OUT.png",
+    rv.add_argument("--tracks-out", type=output_file, default=None, metavar="FILE", help="write the published tracks as MOTChallenge CSV")
+    rv.add_argument("--plot", type=output_file, default=None, metavar="OUT.png",
                     help="target tracks over time, latency histogram, ground track with target positions (matplotlib)")
-    rv.add_argument("--video", type=Path, default=None, metavar="OUT.mp4", help="the recorded images with tracks and detections drawn")
+    rv.add_argument("--video", type=output_file, default=None, metavar="OUT.mp4", help="the recorded images with tracks and detections drawn")
 
     rp = sub.add_parser(
         "replay", help="re-run the pipeline on a recorded flight; same config must give the same tracks",
@@ -68,7 +80,7 @@ def add_commands(sub) -> None:
     rp.add_argument("flight", type=Path, metavar="FLIGHT.mcap")
     rp.add_argument("--config", type=Path, default=None, metavar="FILE",
                     help="pipeline settings over the recorded ones: TOML tables [motion], [detect], [tracker], ... (or JSON)")
-    rp.add_argument("--tracks-out", type=Path, default=None, metavar="FILE", help="write the replayed published tracks as MOTChallenge CSV")
+    rp.add_argument("--tracks-out", type=output_file, default=None, metavar="FILE", help="write the replayed published tracks as MOTChallenge CSV")
     rp.add_argument("--json", action="store_true", help="print the comparison as one JSON object")
 
     lg = sub.add_parser("log", help="flight-record maintenance (recover a cut file)")
@@ -77,7 +89,7 @@ def add_commands(sub) -> None:
                           description="Copy every readable record of FILE (everything up to the recorder's last flush) "
                           "into a new MCAP with summary, indexes and footer.")
     rc.add_argument("file", type=Path, metavar="FILE")
-    rc.add_argument("--out", type=Path, default=None, metavar="OUT", help="output file (default: FILE with -recovered.mcap)")
+    rc.add_argument("--out", type=output_file, default=None, metavar="OUT", help="output file (default: FILE with -recovered.mcap)")
 
 
 def _review(args: argparse.Namespace) -> int:

@@ -82,3 +82,26 @@ def test_tracks_out_is_read_back_by_bench_score(tmp_path: Path) -> None:
 def test_bad_run_options_are_one_line(args: list[str], needle: str) -> None:
     r = subprocess.run([sys.executable, "-m", "companion.cli", *args], capture_output=True, text=True, timeout=60)
     assert r.returncode == 2 and needle in r.stderr and len(r.stderr.strip().splitlines()) == 1
+
+
+@pytest.mark.parametrize("args, option", [
+    (["--source", "sim:pan-convoy", "--max-frames", "2", "--tracks-out", "{missing}/t.csv"], "--tracks-out"),
+    (["--source", "sim:pan-convoy", "--max-frames", "2", "--tracks-out", "{dir}"], "--tracks-out"),
+    (["review", "{dir}/f.mcap", "--plot", "{missing}/p.png"], "--plot"),
+    (["replay", "{dir}/f.mcap", "--tracks-out", "{missing}/t.csv"], "--tracks-out"),
+    (["log", "recover", "{dir}/f.mcap", "--out", "{missing}/r.mcap"], "--out"),
+])
+def test_an_output_file_that_cannot_be_written_is_refused_before_any_work(tmp_path: Path, capsys, args: list[str],
+                                                                           option: str) -> None:
+    """A missing directory or a directory given as the file: one line naming the option, exit
+    2, and nothing run (no frame processed, nothing created), not an OSError after the work."""
+    from companion.cli import main
+
+    argv = [a.format(missing=tmp_path / "missing", dir=tmp_path) for a in args]
+    assert main(argv) == 2
+    cap = capsys.readouterr()
+    err = cap.err.strip()
+    assert len(err.splitlines()) == 1 and f"argument {option}:" in err, err
+    assert ("does not exist" in err) if "{missing}" in " ".join(args) else ("is a directory" in err)
+    assert "frames" not in cap.out + cap.err  # no progress line: refused before tracking began
+    assert list(tmp_path.iterdir()) == []
