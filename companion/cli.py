@@ -193,15 +193,22 @@ def _run_app(args: argparse.Namespace, resize: tuple[int, int] | None, recorder=
         raise UsageError(f"companion: {e}") from None
     if args.tracks_out is None:
         return run_app(cfg, recorder=recorder)
-    from logs.mot import MotTrackWriter
+    from logs.mot import MotTrackWriter, TracksWriteError
     from tracking.tracker import published
 
     writer = MotTrackWriter(args.tracks_out)
+
+    def observe(r) -> None:
+        try:
+            writer.write_frame(r.frame.index + 1, [(t.id, t.xywh_px, t.confidence) for t in published(r.result.tracks)])
+        except TracksWriteError as e:  # once: the flight goes on, only the file stops
+            print(f"companion: {e}; the flight goes on without --tracks-out", file=sys.stderr)
+
     try:
-        return run_app(cfg, recorder=recorder, observer=lambda r: writer.write_frame(
-            r.frame.index + 1, [(t.id, t.xywh_px, t.confidence) for t in published(r.result.tracks)]))
+        code = run_app(cfg, recorder=recorder, observer=observe)
     finally:
         writer.close()
+    return EXIT_FAILURE if writer.error is not None and code == EXIT_OK else code
 
 
 def cli_logs_commands() -> tuple[str, ...]:

@@ -11,6 +11,7 @@ import contextlib
 import io
 import json
 import os
+import re
 import shutil
 import socket
 import subprocess
@@ -501,3 +502,37 @@ def test_an_inexact_record_tracks_the_cameras_pixels_and_replay_says_it_approxim
     with contextlib.redirect_stdout(out), contextlib.redirect_stderr(io.StringIO()):
         assert main(["replay", str(rec.path)]) == 0  # not exact, and it says so rather than failing
     assert "--log-inexact" in out.getvalue() and not replay(rec.path).identical
+
+
+_FULL = Path("/dev/full")  # every write to it fails with ENOSPC: a full disk that needs no root
+
+
+@pytest.mark.skipif(not _FULL.exists(), reason="needs /dev/full (Linux) to stand in for a full disk")
+def test_a_full_disk_under_tracks_out_fails_the_offline_run_in_one_line_and_the_record_survives(tmp_path: Path,
+                                                                                                capsys) -> None:
+    """The first confirmed track cannot be written: one line naming the file and the frame,
+    exit 1, no traceback; the --log record is finished and holds every frame before it."""
+    log_dir = tmp_path / "flights"
+    assert main(["--source", "sim:pan-convoy", "--max-frames", "120", "--tracks-out", str(_FULL), "--log", str(log_dir)]) == 1
+    err = capsys.readouterr().err
+    said = [ln for ln in err.splitlines() if ln.startswith("companion:")]
+    assert "Traceback" not in err and len(said) == 1, err
+    m = re.fullmatch(rf"companion: cannot write tracks to {_FULL} at frame (\d+) \(0 rows of earlier frames are on "
+                     r"disk\): No space left on device", said[0])
+    assert m, said[0]
+    (record,) = log_dir.glob("*.mcap")
+    flight = read_flight(record)
+    assert flight.truncated is None and len(flight.topic(S.IMAGE)) == int(m.group(1)) - 1
+
+
+@pytest.mark.skipif(not _FULL.exists(), reason="needs /dev/full (Linux) to stand in for a full disk")
+def test_a_full_disk_under_tracks_out_does_not_stop_a_realtime_flight(capsys) -> None:
+    """Live, the flight goes on: the failure is said once, every frame is still processed, and
+    the exit code (1) says the file is incomplete."""
+    assert main(["--source", "sim:pan-convoy", "--realtime", "--max-frames", "100", "--tracks-out", str(_FULL)]) == 1
+    captured = capsys.readouterr()
+    err = captured.err + captured.out
+    assert "Traceback" not in err
+    assert err.count(f"cannot write tracks to {_FULL} at frame") == 1 and "the flight goes on without --tracks-out" in err
+    done = re.search(r"companion: (\d+) frames processed, (\d+) dropped", err)
+    assert done and int(done.group(1)) + int(done.group(2)) == 100, err
