@@ -37,6 +37,11 @@ class FlightReader:
 
     def __init__(self, path: Path | str, topics: Iterable[str] | None = None, decode: bool = True) -> None:
         self.path = Path(path)
+        if self.path.is_dir():  # e.g. the --log directory itself: point at what it holds
+            records = sorted(self.path.glob("*.mcap"))
+            held = ("it holds no .mcap file" if not records else f"it holds {str(records[0])!r}" if len(records) == 1
+                    else f"it holds {len(records)} flight records, the last by name {str(records[-1])!r}")
+            raise FlightError(self.path, f"is a directory, not a flight record ({held})")
         if not self.path.is_file():
             raise FlightError(self.path, "no such file")
         with open(self.path, "rb") as f:

@@ -387,6 +387,24 @@ def test_bad_flight_files_are_one_line_errors(tmp_path: Path) -> None:
         assert err.getvalue().count("\n") == 1 and "Traceback" not in err.getvalue()
 
 
+def test_a_directory_given_as_the_flight_says_what_it_holds(tmp_path: Path) -> None:
+    """``companion review flights`` (the --log directory, not a record in it) names the record
+    to give instead, the last by name (names are UTC start times)."""
+    one, two = "2026-01-01T10-00-00Z.mcap", "2026-01-02T09-00-00Z.mcap"
+    for names, needle in [((), "it holds no .mcap file"), ((one,), f"it holds '{{d}}/{one}'"),
+                          ((one, two), f"it holds 2 flight records, the last by name '{{d}}/{two}'")]:
+        d = tmp_path / f"flights{len(names)}"
+        d.mkdir()
+        for n in names:
+            (d / n).write_bytes(b"")
+        err = io.StringIO()
+        with contextlib.redirect_stderr(err):
+            assert main(["review", str(d)]) == 2
+        text = err.getvalue()
+        assert text.count("\n") == 1 and "is a directory, not a flight record" in text, text
+        assert needle.format(d=d) in text, text
+
+
 # --------------------------------------------------------------------------- drops and full disks
 
 
@@ -513,7 +531,8 @@ def test_a_full_disk_under_tracks_out_fails_the_offline_run_in_one_line_and_the_
     """The first confirmed track cannot be written: one line naming the file and the frame,
     exit 1, no traceback; the --log record is finished and holds every frame before it."""
     log_dir = tmp_path / "flights"
-    assert main(["--source", "sim:pan-convoy", "--max-frames", "120", "--tracks-out", str(_FULL), "--log", str(log_dir)]) == 1
+    argv = ["--source", "sim:pan-convoy", "--max-frames", "120", "--tracks-out", str(_FULL), "--log", str(log_dir)]
+    assert main(argv) == 1
     err = capsys.readouterr().err
     said = [ln for ln in err.splitlines() if ln.startswith("companion:")]
     assert "Traceback" not in err and len(said) == 1, err
@@ -533,6 +552,7 @@ def test_a_full_disk_under_tracks_out_does_not_stop_a_realtime_flight(capsys) ->
     captured = capsys.readouterr()
     err = captured.err + captured.out
     assert "Traceback" not in err
-    assert err.count(f"cannot write tracks to {_FULL} at frame") == 1 and "the flight goes on without --tracks-out" in err
+    assert err.count(f"cannot write tracks to {_FULL} at frame") == 1
+    assert "the flight goes on without --tracks-out" in err
     done = re.search(r"companion: (\d+) frames processed, (\d+) dropped", err)
     assert done and int(done.group(1)) + int(done.group(2)) == 100, err
