@@ -39,8 +39,12 @@ class FlightReader:
         self.path = Path(path)
         if self.path.is_dir():  # e.g. the --log directory itself: point at what it holds
             records = sorted(self.path.glob("*.mcap"))
-            held = ("it holds no .mcap file" if not records else f"it holds {str(records[0])!r}" if len(records) == 1
-                    else f"it holds {len(records)} flight records, the last by name {str(records[-1])!r}")
+            if not records:
+                held = "it holds no .mcap file"
+            elif len(records) == 1:
+                held = f"it holds {str(records[0])!r}"
+            else:
+                held = f"it holds {len(records)} flight records, the last by name {str(records[-1])!r}"
             raise FlightError(self.path, f"is a directory, not a flight record ({held})")
         if not self.path.is_file():
             raise FlightError(self.path, "no such file")
