@@ -568,6 +568,7 @@ class AppStats:
     messages_out: int
     source_state: str = "-"  # live sources: "live" or "LOST", with reconnects once lost
     source_reconnects: int = 0
+    link_trouble: str = ""  # why the autopilot is not heard ("" while it is, or without MAVLink)
 
 
 @dataclass(frozen=True, slots=True)
@@ -617,6 +618,7 @@ class App:
         self._selector = TargetSelector(config.selection, config.designation_timeout_s, config.reacquire_margin)
         self.camera: MavlinkCamera | None = None
         self.sim_camera: TelemetrySimCamera | None = None
+        self._trouble_at_close = ""
         self.source_info: SourceInfo | None = None
         self.camera_model: CameraConfig | None = None
         self._slot: LatestFrame | None = None
@@ -656,13 +658,20 @@ class App:
             cam = self.camera
             ls = cam.link_stats() if cam is not None else ()
             link = cam.autopilot().state.value if cam is not None else "off"
+            trouble = cam.autopilot_trouble() if cam is not None else ""
             src_status = self._source.status() if self._source is not None and self._source.status is not None else None
+            if src_status is not None:
+                src_state = src_status.describe()
+            elif self.sim_camera is not None and self.sim_camera.frames_from_telemetry == 0:
+                src_state = "waiting for the autopilot's attitude and position"
+            else:
+                src_state = "-"
             return AppStats(
                 now - self._t0_s, n_in, self._n_done, dropped, (self._n_done - n_prev) / max(now - t_prev, 1e-9),
                 self._vision_errors, self._last_error, self._n_commands, self._n_confirmed, len(self._track_ids), self._target_id, self._target_state,
                 dict(self._prior_counts), self._last_prior, link, self._buffer.stats().rejected,
                 sum(s.messages_in for s in ls), sum(s.messages_out for s in ls),
-                src_status.describe() if src_status is not None else "-", src_status.reconnects if src_status is not None else 0,
+                src_state, src_status.reconnects if src_status is not None else 0, trouble,
             )
 
     @property
@@ -773,6 +782,7 @@ class App:
             except Exception:
                 log.exception("closing the source failed")
         if self.camera is not None:
+            self._trouble_at_close = self.camera.autopilot_trouble()  # the links' counters go with them
             self.camera.set_target(None)
             self.camera.stop()
         if self._recorder is not None and self._recorder.opened:
@@ -836,8 +846,9 @@ class App:
         s = self.stats()
         errs = f", {s.vision_errors} vision errors (last: {s.last_error})" if s.vision_errors else ""
         recon = f", source reconnected {s.source_reconnects} times" if s.source_reconnects else ""
+        unheard = f"; the autopilot was never heard ({self._trouble_at_close})" if s.link_state == "never_heard" else ""
         print(f"companion: {s.frames_processed} frames processed, {s.frames_dropped} dropped in {s.elapsed_s:.1f} s{recon}; "
-              f"{s.track_ids} confirmed track IDs{errs}", file=self._out, flush=True)
+              f"{s.track_ids} confirmed track IDs{errs}{unheard}", file=self._out, flush=True)
         return EXIT_INTERRUPTED if self._interrupted else code
 
     def _drain_commands(self, t_s: float) -> None:
@@ -1010,10 +1021,11 @@ class App:
         target = f"#{s.target_id} {s.target_state.value}" if s.target_id is not None else "none"
         errs = f" | errors {s.vision_errors}" if s.vision_errors else ""
         source = f" | source {s.source_state}" if s.source_state != "-" else ""
+        trouble = f" ({s.link_trouble})" if s.link_trouble else ""
         if self._recorder is not None and self._recorder.error:
             errs += " | recording stopped"
         print(f"companion {s.elapsed_s:6.1f} s | {s.fps:5.1f} fps | frames {s.frames_processed} dropped {s.frames_dropped}{source} | "
-              f"tracks {s.tracks_confirmed} | target {target} | autopilot {s.link_state} | prior {s.last_prior}{errs}",
+              f"tracks {s.tracks_confirmed} | target {target} | autopilot {s.link_state}{trouble} | prior {s.last_prior}{errs}",
               file=self._out, flush=True)
 
 

@@ -17,6 +17,7 @@ import itertools
 import math
 import os
 import signal
+import socket
 import threading
 import time
 from typing import Callable, Iterator
@@ -357,6 +358,31 @@ def test_a_vision_exception_is_counted_and_the_heartbeat_continues() -> None:
         assert "3 vision errors" in out.getvalue()
     finally:
         g.close()
+
+
+def test_a_refused_autopilot_link_is_named_on_the_status_line_and_in_the_summary() -> None:
+    """``--source sim:... --mavlink tcp:`` to a port nobody serves: the sim camera waits for
+    telemetry, and the lines say so and why, rather than only "never_heard" and 0 frames."""
+    s = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+    s.bind(("127.0.0.1", 0))
+    port = s.getsockname()[1]
+    s.close()  # nothing listens there now
+    out = io.StringIO()
+    app = App(AppConfig(source="sim:pan-convoy", mavlink=(f"tcp:127.0.0.1:{port}",), progress_interval_s=1.0), out=out)
+    codes: list[int] = []
+    th = threading.Thread(target=lambda: codes.append(app.run()), daemon=True)
+    th.start()
+    try:
+        assert _wait_until(lambda: "Connection refused" in app.stats().link_trouble, 5.0), app.stats()
+        assert _wait_until(lambda: "Connection refused" in out.getvalue(), 3.0), out.getvalue()
+    finally:
+        app.stop()
+        th.join(10.0)
+    lines = out.getvalue().splitlines()
+    status = next(ln for ln in lines if "Connection refused" in ln and ln.startswith("companion "))
+    assert f"autopilot never_heard (tcp:127.0.0.1:{port}: Connection refused)" in status, status
+    assert "source waiting for the autopilot's attitude and position" in status and "frames 0 " in status, status
+    assert codes == [0] and lines[-1].endswith(f"the autopilot was never heard (tcp:127.0.0.1:{port}: Connection refused)"), lines[-1]
 
 
 @pytest.mark.parametrize("sig, code", [(signal.SIGINT, 130), (signal.SIGTERM, 0)])

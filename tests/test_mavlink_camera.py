@@ -424,6 +424,80 @@ def test_garbage_on_tcp_never_stops_the_camera() -> None:
         c.stop()
 
 
+def _free_tcp_port() -> int:
+    s = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+    s.bind(("127.0.0.1", 0))
+    port = s.getsockname()[1]
+    s.close()
+    return port
+
+
+def _until(pred, timeout_s: float, every=None):
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        if every is not None:
+            every()
+        v = pred()
+        if v:
+            return v
+        time.sleep(0.05)
+    return pred()
+
+
+def test_a_refused_tcp_link_says_why_connects_when_the_autopilot_comes_and_says_when_it_goes(caplog) -> None:
+    """An integrator with the wrong port sees "Connection refused", not only "never heard"."""
+    port = _free_tcp_port()  # nothing listens there yet
+    c = MavlinkCamera(CameraLinkConfig(image_status_hz=0.0, telemetry_timeout_s=0.5), [f"tcp:127.0.0.1:{port}"]).start()
+    caplog.set_level("WARNING", logger="companion.mavlink.dialect")
+    try:
+        assert _until(lambda: "Connection refused" in c.autopilot_trouble(), 3.0), c.link_stats()
+        assert c.autopilot_trouble() == f"tcp:127.0.0.1:{port}: Connection refused"
+        assert c.autopilot().state is cam.LinkState.NEVER_HEARD and c.link_stats()[0].error == "Connection refused"
+        time.sleep(1.2)  # two more refused retries: said once, not every 0.5 s
+        refused = [r for r in caplog.records if "Connection refused" in r.getMessage()]
+        assert len(refused) == 1 and "retrying every 0.5 s" in refused[0].getMessage(), [r.getMessage() for r in caplog.records]
+        # The autopilot (a pymavlink tcpin peer, system 1 component 1) starts on that port.
+        ap = Gcs(f"tcpin:127.0.0.1:{port}", sysid=1, compid=1, heartbeat=False)
+        try:
+            beat = lambda: ap.send(M.MAVLink_heartbeat_message(M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_ARDUPILOTMEGA, 0, 0, 4, 3))  # noqa: E731
+            assert _until(lambda: c.autopilot().state is cam.LinkState.OK, 5.0, every=beat), c.link_stats()
+            assert c.autopilot_trouble() == "" and c.link_stats()[0].error is None and c.link_stats()[0].connected
+            assert any("connected" in r.getMessage() for r in caplog.records)
+        finally:
+            ap.close()
+        # It goes away: the link says so, then that it is refused again, and never raises.
+        assert _until(lambda: c.autopilot().state is cam.LinkState.SILENT, 3.0)
+        assert _until(lambda: "Connection refused" in c.autopilot_trouble(), 3.0), c.link_stats()
+        gone = [r.getMessage() for r in caplog.records if "closed by the server" in r.getMessage() or "connection lost" in r.getMessage()]
+        assert len(gone) == 1, [r.getMessage() for r in caplog.records]
+        assert c.tick_errors == 0
+    finally:
+        c.stop()
+
+
+def test_garbage_or_others_only_on_the_link_is_named_as_why_the_autopilot_is_not_heard() -> None:
+    c = MavlinkCamera(CameraLinkConfig(image_status_hz=0.0), ["udpin:127.0.0.1:0"]).start()
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        url = "udpin:127.0.0.1:0"
+        assert c.autopilot_trouble() == f"{url}: no peer yet"
+        s.sendto(bytes(range(1, 200)), c.local_addresses()[0])  # not MAVLink (a wrong protocol, say)
+        assert _until(lambda: "not MAVLink" in c.autopilot_trouble(), 2.0), c.link_stats()
+        assert c.autopilot_trouble() == f"{url}: {c.link_stats()[0].bad_bytes} bytes that are not MAVLink, no message"
+        # A ground station is heard, but the autopilot is not: say whom we listen for.
+        s.sendto(_frame(M.MAVLink_heartbeat_message(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 0, 3)), c.local_addresses()[0])
+        assert _until(lambda: "none from the autopilot" in c.autopilot_trouble(), 2.0), c.link_stats()
+        assert c.autopilot_trouble() == f"{url}: 1 message, none from the autopilot (system {CFG.sysid}, component {CFG.autopilot_compid})"
+        # An autopilot heartbeat: the trouble is gone.
+        s.sendto(_frame(M.MAVLink_heartbeat_message(M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_PX4, 0, 0, 4, 3), CFG.sysid, CFG.autopilot_compid),
+                 c.local_addresses()[0])
+        assert _until(lambda: c.autopilot().state is cam.LinkState.OK, 2.0)
+        assert c.autopilot_trouble() == ""
+    finally:
+        s.close()
+        c.stop()
+
+
 def test_replies_go_to_the_link_the_command_came_from_status_to_all() -> None:
     c = MavlinkCamera(CameraLinkConfig(image_status_hz=10.0), ["udpin:127.0.0.1:0", "udpin:127.0.0.1:0"]).start()
     a = Gcs(_udp_url(c.local_addresses()[0]), sysid=250, heartbeat=False)

@@ -72,6 +72,7 @@ __all__ = [
     "timesync_sample",
     "estimate_offset",
     "link_state",
+    "link_trouble",
     "MavlinkCamera",
 ]
 
@@ -677,6 +678,31 @@ def link_state(last_heard_s: float | None, now_s: float, timeout_s: float) -> Li
     return LinkState.OK if now_s - last_heard_s <= timeout_s else LinkState.SILENT
 
 
+def link_trouble(links: Sequence[LinkStats], state: LinkState, autopilot: tuple[int, int]) -> str:
+    """Why the autopilot (``(sysid, compid)``) is not heard, from the links' counters; "" while it is.
+
+    What an integrator checks first: the connection itself (refused, closed), no peer at all,
+    bytes that are not MAVLink (a wrong baud rate, another protocol) or MAVLink from others
+    only (a GCS, or an autopilot with another system id than ours).
+    """
+    if state is LinkState.OK:
+        return ""
+    why = []
+    for s in links:
+        if s.error is not None:
+            why.append(f"{s.url}: {s.error}")
+        elif s.peers == 0:
+            why.append(f"{s.url}: no peer yet")
+        elif s.messages_in == 0 and s.bad_bytes > 0:
+            why.append(f"{s.url}: {s.bad_bytes} bytes that are not MAVLink, no message")
+        elif s.messages_in == 0 and state is LinkState.NEVER_HEARD:
+            why.append(f"{s.url}: nothing received")
+        elif state is LinkState.NEVER_HEARD:
+            n = s.messages_in
+            why.append(f"{s.url}: {n} message{'' if n == 1 else 's'}, none from the autopilot (system {autopilot[0]}, component {autopilot[1]})")
+    return "; ".join(why)
+
+
 class _Schedule:
     """Next-due times per stream; fixed-rate without drift, catching up by skipping, not bursting."""
 
@@ -833,6 +859,11 @@ class MavlinkCamera:
                 rtt_s=est.rtt_ns / 1e9 if est is not None else None,
                 n_timesync_samples=len(self._ts_samples),
             )
+
+    def autopilot_trouble(self) -> str:
+        """Why the autopilot is not heard now, in a line ("" while it is): see :func:`link_trouble`."""
+        cfg = self.config
+        return link_trouble(self.link_stats(), self.autopilot().state, (cfg.sysid, cfg.autopilot_compid))
 
     def boot_ms(self, now_s: float | None = None) -> int:
         """Our own 'time since boot' for outgoing time_boot_ms/timestamp fields."""

@@ -171,6 +171,7 @@ class LinkStats:
     rejected_unsigned: int
     handler_errors: int
     last_heard_s: float | None
+    error: str | None = None  # why the transport cannot reach its peer now (e.g. "Connection refused")
 
 
 # --------------------------------------------------------------------------- transports
@@ -178,6 +179,7 @@ class LinkStats:
 
 class _Transport(Protocol):
     connected: bool
+    error: str | None  # the last failure to reach the peer, None once it works again
 
     def sockets(self) -> list: ...
     def read(self, sock) -> list[tuple[object, bytes]]: ...
@@ -214,6 +216,7 @@ class _UdpIn:
         self._peers: dict[tuple[str, int], float] = {}
         self._lock = threading.Lock()
         self.connected = True
+        self.error: str | None = None
 
     def sockets(self) -> list:
         return [self._sock]
@@ -274,6 +277,7 @@ class _UdpOut:
         self._sock.bind(("0.0.0.0" if ep.host not in ("127.0.0.1", "localhost") else "127.0.0.1", 0))
         self._sock.setblocking(False)
         self.connected = True
+        self.error: str | None = None
 
     def sockets(self) -> list:
         return [self._sock]
@@ -292,9 +296,11 @@ class _UdpOut:
     def send(self, data: bytes) -> int:
         try:
             self._sock.sendto(data, self._dest)
-            return 1
-        except OSError:
+        except OSError as e:  # no route, interface down: said in the stats, retried on the next send
+            self.error = _reason(e)
             return 0
+        self.error = None
+        return 1
 
     def maintain(self, now_s: float) -> None:
         pass
@@ -307,6 +313,11 @@ class _UdpOut:
 
     def n_peers(self) -> int:
         return 1
+
+
+def _reason(e: OSError) -> str:
+    """An OSError as a user reads it: "Connection refused", "timed out", not "[Errno 111] ..."."""
+    return e.strerror or str(e) or type(e).__name__
 
 
 def _tcp_tune(sock: socket.socket) -> None:
@@ -325,6 +336,7 @@ class _TcpClient:
         self._lock = threading.Lock()
         self._gen = 0  # bumps on every new connection: parsers are per connection
         self.connected = False
+        self.error: str | None = None
 
     def _connect(self) -> None:
         s = socket.create_connection(self._addr, timeout=0.5)
@@ -333,14 +345,24 @@ class _TcpClient:
             self._sock = s
             self._gen += 1
             self.connected = True
-        log.debug("tcp link to %s:%d connected", *self._addr)
+        if self.error is not None:
+            log.warning("tcp link to %s:%d connected", *self._addr)
+        self.error = None
 
-    def _drop(self) -> None:
+    def _failed(self, why: str) -> None:
+        """Record why the server is unreachable; warn once per new reason, not every retry."""
+        if why != self.error:
+            log.warning("tcp link to %s:%d: %s; retrying every %.1f s", *self._addr, why, self._reconnect_s)
+        self.error = why
+
+    def _drop(self, why: str | None = None) -> None:
         with self._lock:
             s, self._sock = self._sock, None
             self.connected = False
         if s is not None:
             s.close()
+            if why is not None:
+                self._failed(why)
 
     def sockets(self) -> list:
         with self._lock:
@@ -351,10 +373,11 @@ class _TcpClient:
             data = sock.recv(_READ_SIZE)
         except (BlockingIOError, InterruptedError, socket.timeout):
             return []
-        except OSError:
-            data = b""
+        except OSError as e:
+            self._drop(f"connection lost ({_reason(e)})")
+            return []
         if not data:
-            self._drop()
+            self._drop("connection closed by the server")
             return []
         return [(self._gen, data)]
 
@@ -366,9 +389,9 @@ class _TcpClient:
             try:
                 s.sendall(data)
                 return 1
-            except OSError:
-                pass
-        self._drop()  # a partial write leaves the stream unframed: start again
+            except OSError as e:
+                why = f"connection lost ({_reason(e)})"
+        self._drop(why)  # a partial write leaves the stream unframed: start again
         return 0
 
     def maintain(self, now_s: float) -> None:
@@ -376,8 +399,8 @@ class _TcpClient:
             self._next_try_s = now_s + self._reconnect_s
             try:
                 self._connect()
-            except OSError:
-                pass
+            except OSError as e:
+                self._failed(_reason(e))
 
     def close(self) -> None:
         self._drop()
@@ -403,6 +426,7 @@ class _TcpServer:
         self._next_id = 0
         self._lock = threading.Lock()
         self.connected = True
+        self.error: str | None = None
 
     def sockets(self) -> list:
         with self._lock:
@@ -486,6 +510,7 @@ class _Serial:
             raise EndpointError(ep.url, str(e)) from None
         self._lock = threading.Lock()
         self.connected = True
+        self.error: str | None = None
 
     def sockets(self) -> list:
         return [self._port]
@@ -493,8 +518,9 @@ class _Serial:
     def read(self, sock) -> list[tuple[object, bytes]]:
         try:
             data = self._port.read(max(1, self._port.in_waiting))
-        except Exception:  # pyserial raises its own types for a vanished device
+        except Exception as e:  # pyserial raises its own types for a vanished device
             self.connected = False
+            self.error = str(e) or type(e).__name__
             return []
         return [(0, bytes(data))] if data else []
 
@@ -689,6 +715,7 @@ class Link:
                 connected=bool(t is not None and t.connected),
                 peers=t.n_peers() if t is not None else 0,
                 last_heard_s=self._last_heard_s,
+                error=t.error if t is not None else None,
                 **self._n,
             )
 
