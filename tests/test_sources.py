@@ -68,6 +68,7 @@ def test_image_pattern_orders_by_number_and_directory_by_name(tmp_path: Path) ->
     [
         (lambda d: f"file:{d}/missing.mp4", "no such file"),
         (lambda d: f"file:{d}/garbage.mp4", "video"),
+        (lambda d: f"file:{d}/empty", "is a directory; for the images in it use images:"),
         (lambda d: f"images:{d}/nothing", "no such directory"),
         (lambda d: f"images:{d}/%d%d.png", "printf"),
         (lambda d: f"images:{d}/empty", "no images"),

@@ -122,6 +122,8 @@ def _float_param(uri: str, params: dict[str, str], name: str, default: float, lo
 
 def _open_file(uri: str, body: str, size: tuple[int, int] | None) -> Source:
     path = Path(body)
+    if path.is_dir():
+        raise SourceError(uri, f"is a directory; for the images in it use images:{body}")
     if not path.is_file():
         raise SourceError(uri, "no such file")
     cap = cv2.VideoCapture(str(path))
