@@ -201,7 +201,7 @@ def test_the_simulated_camera_films_at_its_own_rate_not_at_the_position_telemetr
     at 10 Hz, extrapolated up to the buffer's bound), not the newest instant attitude and
     position both reached, which came in pairs a few ms apart once per position sample (the
     demo filmed at about 14 fps in bursts: a quarter of its frame intervals under 23 ms, half over 80)."""
-    f = read_flight(live_flight, [S.IMAGE, S.POSITION])
+    f = read_flight(live_flight, [S.IMAGE, S.POSITION, S.DIAGNOSTICS])
     t_img = np.array([t for t, _ in f.topic(S.IMAGE)], float) / 1e9
     t_pos = np.array([t for t, _ in f.topic(S.POSITION)], float) / 1e9
     period_s = 1 / 25.0  # out-of-view's fps
@@ -209,9 +209,13 @@ def test_the_simulated_camera_films_at_its_own_rate_not_at_the_position_telemetr
     assert len(t_pos) >= 30 and len(dt) >= 100, (len(t_pos), len(dt))
     # Dropped frames (the companion busy) leave longer gaps, never shorter ones: no bursts.
     assert np.mean(dt < 0.5 * period_s) <= 0.05, np.percentile(dt, [5, 25, 50, 75, 95]).round(4)
-    # More frames than position samples came in over the same time: the camera does not wait for them.
-    inside = (t_img >= t_pos[0]) & (t_img <= t_pos[-1])
-    assert inside.sum() >= 1.5 * len(t_pos), (inside.sum(), len(t_pos))
+    # More frames than position samples came from the camera over the same time: it does not
+    # wait for them. Counted as filmed (/diagnostics frames_in, dropped ones included), since
+    # how many the loop then processes depends on the machine's load, not on the camera.
+    diag = [(t / 1e9, d["frames_in"]) for t, d in f.topic(S.DIAGNOSTICS)]
+    (t0, n0), (t1, n1) = diag[0], diag[-1]
+    n_pos = int(((t_pos >= t0) & (t_pos <= t1)).sum())
+    assert t1 - t0 >= 4.0 and n1 - n0 >= 1.5 * n_pos, (t1 - t0, n1 - n0, n_pos)
 
 
 # --------------------------------------------------------------------------- cut files and recovery
