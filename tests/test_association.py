@@ -98,6 +98,20 @@ def test_a_lone_blob_inside_an_oversized_track_shrinks_it_within_the_split_bound
     assert c.track_action.tolist() == [TrackAction.RESIZE]
 
 
+def test_a_known_larger_area_judges_the_resize_bound_in_place_of_the_box() -> None:
+    # out-of-view seed 2, frame 546: a restored car's 8x18 box (a fragment it was claimed
+    # from) inside its own whole blob, 26x27: 4.9 x the box, but 2.3 x the 11x28 car it was.
+    blob, fragment = [(466, 382, 26, 27)], [(469, 391, 8, 18)]
+    a = run(blob, fragment)
+    assert a.flags.tolist() == [[Flag.MERGE]] and a.track_action.tolist() == [TrackAction.MERGE]
+    b = associate(np.array(blob, float), np.array(fragment, float), CFG, known_area_px2=np.array([11 * 28.0]))
+    assert b.track_action.tolist() == [TrackAction.RESIZE] and b.track_det.tolist() == [0]
+    # A known area smaller than the box changes nothing; nor does one the blob still outgrows.
+    for known in (50.0, 100.0):
+        c = associate(np.array(blob, float), np.array(fragment, float), CFG, known_area_px2=np.array([known]))
+        assert c.track_action.tolist() == [TrackAction.MERGE], known
+
+
 def test_weak_overlap_is_na_and_optionally_blocks_birth() -> None:
     det, trk = [(10, 0, 20, 20)], [(0, 0, 20, 20)]  # R_D = R_T = 0.5
     a = run(det, trk, AssociationConfig(near_gate=0.0))  # Algorithm 1 alone

@@ -13,6 +13,7 @@ from tracking.evaluation import recapture_events
 from tracking.learning.config import ReacquireConfig
 from tracking.learning.pool import LostTarget
 from tracking.track_config import TrackerConfig
+from tracking.association import TrackAction
 from tracking.tracker import Tracker, TrackState, published
 from tracking.types import Detections
 
@@ -80,6 +81,39 @@ def test_a_tentative_track_may_be_claimed_in_the_frame_it_would_be_shown(when_co
     else:
         assert t.id == 1 and asked == [(300, 200, 30, 16)]
     assert [x.id for x in published(trk.tracks)] == [t.id]
+
+
+def _restored_from_a_fragment(frames: int) -> list:
+    """A car confirmed at 11x28, lost, claimed back from an 8x18 fragment, then its whole blob
+    (26x27) for five frames: the track after each of those frames."""
+    trk = Tracker(dataclasses.replace(TrackerConfig(), restored_resize_frames=frames), ids=itertools.count(1))
+    for k in range(10):
+        trk.update(_dets((300 + 2 * k, 200, 11, 28)), np.eye(3), 0.04, (640, 480))
+    (car,) = trk.tracks
+    assert car.state is TrackState.CONFIRMED
+    for _ in range(200):  # it drives out of sight: coasts, then is removed (lost, not dropped)
+        trk.update(_dets(), np.eye(3), 0.04, (640, 480))
+        if trk.removed:
+            break
+    assert [t.id for t in trk.removed] == [car.id] and not trk.dropped
+    (t,) = trk.update(_dets((469, 391, 8, 18)), np.eye(3), 0.04, (640, 480), claim=lambda box, flow, taken: car.id)
+    assert (t.id, t.state, t.xywh_px) == (car.id, TrackState.CONFIRMED, (469, 391, 8, 18))
+    return [trk.update(_dets((466 - k, 382 - k, 26, 27)), np.eye(3), 0.04, (640, 480))[0] for k in range(5)]
+
+
+def test_a_target_restored_from_a_fragment_takes_its_whole_blob() -> None:
+    """out-of-view seed 2, frame 545: car 2 came back turned round and was claimed from an 8x18
+    fragment of itself; the next blob, the whole car (26x27), is 4.9 times that box, a Merge by
+    the area bound, but 2.3 times the car it was when lost (11x28): a resize. Once no longer a
+    fragment of that car (over half its area) the usual bound applies again. Without the rule
+    (``restored_resize_frames=0``) it coasted inside its own blob, kept small by its search."""
+    with_rule, without = _restored_from_a_fragment(10), _restored_from_a_fragment(0)
+    assert with_rule[0].action is TrackAction.RESIZE and with_rule[0].measured_xywh_px == (466, 382, 26, 27)
+    grown = with_rule[0].xywh_px[2] * with_rule[0].xywh_px[3]
+    assert grown > 11 * 28 / 2  # no longer a fragment of the car it was: the usual bound again
+    assert all(t.action is TrackAction.MERGE for t in with_rule[1:])
+    assert all(t.action is TrackAction.MERGE and t.measured_xywh_px is None for t in without)
+    assert without[-1].xywh_px[2] * without[-1].xywh_px[3] == pytest.approx(8 * 18)  # kept a fragment
 
 
 def test_restore_refuses_a_live_id() -> None:

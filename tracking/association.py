@@ -15,6 +15,8 @@ detection, in this order (each step sees only what the earlier ones left free):
    else, and whose areas differ by at most ``resize_max_area_ratio``, is one target whose blob
    grew or shrank; the track corrects from it. A lone Split has its own, looser bound
    (``split_resize_max_area_ratio``): a track left oversized by a merge shrinks back to its car.
+   A track may bring a ``known_area_px2`` larger than its box (the tracker's: a lost target
+   restored from a fragment of its car): the area bound is then judged against that.
 3. Merge: a free track inside a detection does not correct from it (with several tracks inside
    one blob, its centroid belongs to none); it coasts and, later, the P-N cascade searches. A
    detection around any track is suppressed.
@@ -142,14 +144,16 @@ def _behind_merge(action: np.ndarray, track_det: np.ndarray, d: np.ndarray, ct: 
 
 def associate(det_xywh_px: np.ndarray, trk_xywh_px: np.ndarray, config: AssociationConfig,
               near_ok: np.ndarray | None = None, heading: np.ndarray | None = None,
-              near_course: np.ndarray | None = None) -> Association:
+              near_course: np.ndarray | None = None, known_area_px2: np.ndarray | None = None) -> Association:
     """Flags and their resolution between this frame's detections and the predicted track boxes.
 
     ``near_ok`` (per track, default all): the tracks that may take a near detection (step 5).
     ``heading`` (tracks, 2; NaN rows for unknown, default all unknown): the direction each
     track's vehicle travels in the image, which decides what lies ahead of a track left in a
     Merge (``merge_near_ahead``). ``near_course`` (tracks, dets; default all True): the
-    detections a track left in a Merge may take as near ones."""
+    detections a track left in a Merge may take as near ones. ``known_area_px2`` (per track,
+    default none): an area the track's target is known to have; where larger than its box's,
+    the resize bound (step 2) is judged against it."""
     d = np.asarray(det_xywh_px, float).reshape(-1, 4)
     t = np.asarray(trk_xywh_px, float).reshape(-1, 4)
     r_d, r_t = overlap_ratios(d, t)
@@ -171,6 +175,8 @@ def associate(det_xywh_px: np.ndarray, trk_xywh_px: np.ndarray, config: Associat
     if config.lone_as_resize:
         lone = claims & ~obj & (claims.sum(axis=1) == 1)[:, None] & (claims.sum(axis=0) == 1)[None, :]
         area_t, area_d = t[:, 2] * t[:, 3], d[:, 2] * d[:, 3]
+        if known_area_px2 is not None:
+            area_t = np.maximum(area_t, np.asarray(known_area_px2, float).reshape(len(t)))
         ratio = np.maximum(area_t[:, None], area_d[None, :]) / np.maximum(np.minimum(area_t[:, None], area_d[None, :]), 1e-9)
         limit = np.where(flags == Flag.SPLIT, config.split_resize_max_area_ratio, config.resize_max_area_ratio)
         lone &= ratio <= limit

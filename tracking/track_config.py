@@ -178,6 +178,19 @@ class TrackerConfig:
     # track is removed back to the lost targets (where it had been, model kept), not dropped.
     # Longer lets a restored car that stands still live on searches; 0 disables the probation.
     restore_probation_s: float = 1.0
+    # For this many frames after a lost target is restored, while its box is at most
+    # 1/restored_fragment_ratio of the area it had when lost (it came back through a fragment
+    # of its car), a lone blob around it is judged a resize against that area, not its box's:
+    # out-of-view seed 2, frame 545, car 2 came back turned round and was claimed from an 8x18
+    # fragment; the whole car's blob (26x27) was then 4.9 times its box, a Merge, and its
+    # model's search kept it at 8x18 for 13 frames (re-captured in 17 frames, not 4). 10 and
+    # 2 against 0 (44 clips: bench.track's five scenarios over 4-16 seeds, full system): MOTA
+    # summed 21.98 -> 22.21, IDF1 27.20 -> 27.33, re-captured within 15 frames 274 -> 276
+    # (out-of-view 15 -> 16 of 16), but look-alike switches 354 -> 361 (occlusion 92 -> 98).
+    # That area judging its blobs for all 10 frames once it came back as a fragment (not only
+    # while its box still is one): IDF1 27.20, look-alike switches 365. 0 disables.
+    restored_resize_frames: int = 10
+    restored_fragment_ratio: float = 2.0
     # Longest coast in frames (whichever limit comes first): bounds work at high frame rates.
     max_coast_frames: int = 30
     # Frames in a row a coasting track's search may look and miss before the track is unseen
@@ -323,6 +336,11 @@ class TrackerConfig:
                  "in [0, 1]")
         _require(self, "restore_probation_s", _finite(self.restore_probation_s) and self.restore_probation_s >= 0,
                  "a finite number >= 0 (0 disables)")
+        _require(self, "restored_resize_frames", isinstance(self.restored_resize_frames, int)
+                 and not isinstance(self.restored_resize_frames, bool) and self.restored_resize_frames >= 0,
+                 "an int >= 0 (0 disables)")
+        _require(self, "restored_fragment_ratio", _finite(self.restored_fragment_ratio) and self.restored_fragment_ratio >= 1,
+                 "a finite number >= 1")
         _require(self, "share_window_frames", isinstance(self.share_window_frames, int) and self.share_window_frames >= 1,
                  "an int >= 1")
         _require(self, "established_share", self.established_share is None or (

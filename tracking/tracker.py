@@ -15,6 +15,7 @@ from __future__ import annotations
 import itertools
 import math
 import numbers
+from collections import OrderedDict
 from dataclasses import dataclass
 from enum import Enum
 from typing import Callable, Iterator
@@ -165,6 +166,10 @@ def _outside(xywh_px: np.ndarray, image_size: tuple[int, int], margin_px: float)
 
 
 _MEASURING = (TrackAction.CORRECT, TrackAction.RESIZE, TrackAction.SPLIT, TrackAction.NEAR)
+# Removed IDs whose last area the tracker keeps (newest): a restoration needs it only for the
+# lost targets the model pool still holds, far fewer (ReacquireConfig.max_lost); bounded so
+# memory stays flat over hours.
+_LOST_AREAS_KEPT = 256
 
 
 def _drop_duplicates(entries: list[_Entry], containment: float,
@@ -292,6 +297,7 @@ class Tracker:
         self.config = config or TrackerConfig()
         self._ids = ids if ids is not None else itertools.count(1)
         self._entries: list[_Entry] = []
+        self._lost_area: OrderedDict[int, float] = OrderedDict()  # px², of removed IDs, newest last
         self.removed: tuple[Track, ...] = ()  # tracks removed by the last update, final state REMOVED
         # Tracks the last update removed as another's duplicate or as rarely detected: unlike
         # ``removed`` ones they are not worth re-capturing (their models are discarded).
@@ -339,7 +345,7 @@ class Tracker:
         # A track left in a Merge takes a near detection only where its car can have got: ahead
         # of it by more than that is the car in front (pan-convoy seed 4, frame 384).
         near_course = _on_course(self._entries, _centres(det), float(dt_s), cfg) if cfg.merge_near_on_course else None
-        assoc = associate(det, boxes, cfg.association, near_ok, heading, near_course)
+        assoc = associate(det, boxes, cfg.association, near_ok, heading, near_course, self._known_areas())
 
         live, removed, dropped = [], [], []
         for i, (e, act, j) in enumerate(zip(self._entries, assoc.track_action, assoc.track_det)):
@@ -437,6 +443,11 @@ class Tracker:
                 rare = share < cfg.min_detected_share and not e.probation and not (
                     cfg.share_lost_in_merge and e.action is TrackAction.MERGE)
                 (dropped if rare else removed).append(e)
+                if not rare:  # the size a restoration from a fragment is judged by
+                    self._lost_area[e.id] = float(e.filt.xywh_px[2] * e.filt.xywh_px[3])
+                    self._lost_area.move_to_end(e.id)
+                    while len(self._lost_area) > _LOST_AREAS_KEPT:
+                        self._lost_area.popitem(last=False)
             else:
                 live.append(e)
         live, dup = _drop_duplicates(live, cfg.duplicate_containment,
@@ -459,6 +470,18 @@ class Tracker:
         self.removed = tuple(e.view(win) for e in removed)
         self.dropped = tuple(e.view(win) for e in dropped)
         return self.tracks
+
+    def _known_areas(self) -> np.ndarray:
+        """Per entry, the area a fresh restoration from a fragment is judged by (0: its box's);
+        see ``TrackerConfig.restored_resize_frames``."""
+        cfg = self.config
+        out = np.zeros(len(self._entries))
+        for i, e in enumerate(self._entries):
+            lost = self._lost_area.get(e.id, 0.0)
+            if e.restored and e.age <= cfg.restored_resize_frames and (
+                    e.filt.xywh_px[2] * e.filt.xywh_px[3] * cfg.restored_fragment_ratio <= lost):
+                out[i] = lost
+        return out
 
     def _restored(self, track_id: int, xywh_px: np.ndarray, searched: bool,
                   live: list[_Entry] | None = None) -> _Entry:
