@@ -2,12 +2,20 @@
 
 from __future__ import annotations
 
+import socket
 import threading
 import time
 from typing import Callable
 
 from companion.mavlink.dialect import mavlink2 as M
 from pymavlink import mavutil  # after companion.mavlink, which puts pymavlink in v2 mode
+
+
+def free_port() -> int:
+    """A port on 127.0.0.1 nothing listens on (bound and released): for peers that are not there yet."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
 
 
 class Gcs:

@@ -17,7 +17,6 @@ import itertools
 import math
 import os
 import signal
-import socket
 import threading
 import time
 from typing import Callable, Iterator
@@ -28,7 +27,7 @@ import pytest
 from companion.app import App, AppConfig, LatestFrame, SelectionPolicy, TargetSelector, run_app, run_builtin_demo
 from companion.mavlink import CameraLinkConfig, CommandOrigin, StopTrackingCommand, TargetState, TrackPointCommand, TrackRectangleCommand
 from companion.mavlink.dialect import mavlink2 as M
-from mavlink_gcs import Gcs
+from mavlink_gcs import Gcs, free_port
 from companion.sources import Source, SourceInfo
 from sitl.render import Simulator
 from sitl.scenarios import build
@@ -363,10 +362,7 @@ def test_a_vision_exception_is_counted_and_the_heartbeat_continues() -> None:
 def test_a_refused_autopilot_link_is_named_on_the_status_line_and_in_the_summary() -> None:
     """``--source sim:... --mavlink tcp:`` to a port nobody serves: the sim camera waits for
     telemetry, and the lines say so and why, rather than only "never_heard" and 0 frames."""
-    s = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
-    s.bind(("127.0.0.1", 0))
-    port = s.getsockname()[1]
-    s.close()  # nothing listens there now
+    port = free_port()  # nothing listens there
     out = io.StringIO()
     app = App(AppConfig(source="sim:pan-convoy", mavlink=(f"tcp:127.0.0.1:{port}",), progress_interval_s=1.0), out=out)
     codes: list[int] = []

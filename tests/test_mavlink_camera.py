@@ -31,7 +31,7 @@ from companion.mavlink import (
 )
 from companion.mavlink import camera as cam
 from companion.mavlink.dialect import mavlink2 as M, new_mavlink, signing_timestamp
-from mavlink_gcs import Gcs
+from mavlink_gcs import Gcs, free_port
 
 
 ORIGIN = cam.CommandOrigin(255, 190, 0, 0.0)
@@ -424,14 +424,6 @@ def test_garbage_on_tcp_never_stops_the_camera() -> None:
         c.stop()
 
 
-def _free_tcp_port() -> int:
-    s = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
-    s.bind(("127.0.0.1", 0))
-    port = s.getsockname()[1]
-    s.close()
-    return port
-
-
 def _until(pred, timeout_s: float, every=None):
     end = time.monotonic() + timeout_s
     while time.monotonic() < end:
@@ -446,7 +438,7 @@ def _until(pred, timeout_s: float, every=None):
 
 def test_a_refused_tcp_link_says_why_connects_when_the_autopilot_comes_and_says_when_it_goes(caplog) -> None:
     """An integrator with the wrong port sees "Connection refused", not only "never heard"."""
-    port = _free_tcp_port()  # nothing listens there yet
+    port = free_port()  # nothing listens there yet
     c = MavlinkCamera(CameraLinkConfig(image_status_hz=0.0, telemetry_timeout_s=0.5), [f"tcp:127.0.0.1:{port}"]).start()
     caplog.set_level("WARNING", logger="companion.mavlink.dialect")
     try:

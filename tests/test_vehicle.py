@@ -11,7 +11,6 @@ import dataclasses
 import math
 import queue
 import shutil
-import socket
 import subprocess
 import sys
 import threading
@@ -36,7 +35,7 @@ from companion.mavlink import (
 )
 from companion.mavlink import camera as cam
 from companion.mavlink.dialect import mavlink2 as M
-from mavlink_gcs import Gcs
+from mavlink_gcs import Gcs, free_port
 from sitl.flight import uav_state
 from sitl.scenarios import build
 from sitl.vehicle import SimVehicle, VehicleConfig, is_for, main, route, run_vehicle
@@ -243,14 +242,6 @@ def test_follow_target_reaches_the_gcs_side(system: System) -> None:
 # --------------------------------------------------------------------------- loss, signing, router
 
 
-def _free_port() -> int:
-    s = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
-    s.bind(("127.0.0.1", 0))
-    port = s.getsockname()[1]
-    s.close()
-    return port
-
-
 def _next_change(c: MavlinkCamera, timeout_s: float) -> LinkStateChange | None:
     """The next link state change in the camera's telemetry queue (other samples are skipped)."""
     end = time.monotonic() + timeout_s
@@ -322,7 +313,7 @@ def test_camera_through_mavproxy(tmp_path) -> None:
     """GCS ─udp─ MAVProxy ─udp─ vehicle ─tcp─ camera: a real router on the GCS side."""
     v = SimVehicle(_scenario(), ["tcpin:127.0.0.1:0", "udpin:127.0.0.1:0"]).start()
     c = MavlinkCamera(CameraLinkConfig(image_status_hz=0.0), [f"tcp:127.0.0.1:{v.local_addresses()[0][1]}"]).start()
-    out_port = _free_port()
+    out_port = free_port()
     proc = subprocess.Popen(
         [*_mavproxy(), f"--master=udpout:127.0.0.1:{v.local_addresses()[1][1]}", f"--out=udpin:127.0.0.1:{out_port}",
          "--daemon", "--non-interactive", "--nowait", "--default-modules=", f"--state-basedir={tmp_path}"],
@@ -355,7 +346,7 @@ def test_camera_through_mavproxy(tmp_path) -> None:
 
 def test_run_vehicle_and_main() -> None:
     stop = threading.Event()
-    port = _free_port()
+    port = free_port()
     t = threading.Thread(target=run_vehicle, args=(_scenario(), [f"udpin:127.0.0.1:{port}"], stop), daemon=True)
     t.start()
     g = Gcs(f"udpout:127.0.0.1:{port}")
