@@ -100,7 +100,8 @@ def test_a_lone_blob_inside_an_oversized_track_shrinks_it_within_the_split_bound
 
 def test_a_known_larger_area_judges_the_resize_bound_in_place_of_the_box() -> None:
     # out-of-view seed 2, frame 546: a restored car's 8x18 box (a fragment it was claimed
-    # from) inside its own whole blob, 26x27: 4.9 x the box, but 2.3 x the 11x28 car it was.
+    # from) inside its own whole blob, 26x27: 4.9 x the box (it had 683 px² when lost). Here
+    # the known area is an 11x28 car's: the blob is 2.3 x that, within the bound.
     blob, fragment = [(466, 382, 26, 27)], [(469, 391, 8, 18)]
     a = run(blob, fragment)
     assert a.flags.tolist() == [[Flag.MERGE]] and a.track_action.tolist() == [TrackAction.MERGE]
