@@ -105,7 +105,7 @@ def test_a_target_restored_from_a_fragment_takes_its_whole_blob() -> None:
     """out-of-view seed 2, frame 545: car 2 came back turned round and was claimed from an 8x18
     fragment of itself; the next blob, the whole car (26x27), is 4.9 times that box, a Merge by
     the area bound, but about the area it had when lost (683 px²): a resize. Here the car is
-    lost at 11x28, 2.3 times below the blob. Once no longer a
+    lost at 11x28, and the blob is 2.3 times that. Once no longer a
     fragment of that car (over half its area) the usual bound applies again. Without the rule
     (``restored_resize_frames=0``) it coasted inside its own blob, kept small by its search."""
     with_rule, without = _restored_from_a_fragment(10), _restored_from_a_fragment(0)
