@@ -184,10 +184,10 @@ class TrackerConfig:
     # out-of-view seed 2, frame 545, car 2 came back turned round and was claimed from an 8x18
     # fragment; the whole car's blob (26x27) was then 4.9 times its box, a Merge, and its
     # model's search kept it at 8x18 for 13 frames: re-captured (IoU >= 0.3 under its old ID)
-    # 17 frames after its return, 9 with this rule. 10 and
-    # 2 against 0 (44 clips: bench.track's five scenarios over 4-16 seeds, full system): MOTA
-    # summed 21.98 -> 22.21, IDF1 27.20 -> 27.33, re-captured within 15 frames 274 -> 276
-    # (out-of-view 15 -> 16 of 16), but look-alike switches 354 -> 361 (occlusion 92 -> 98).
+    # 17 frames after its return, 9 with this rule. 10 and 2 against 0 (44 clips: bench.track's
+    # five scenarios over 4-16 seeds, full system): MOTA summed 21.98 -> 22.21, IDF1 27.20 ->
+    # 27.33, re-captured within 15 frames 274 -> 276 (out-of-view 15 -> 16 of 16), but
+    # look-alike switches 354 -> 361 (occlusion 92 -> 98).
     # That area judging its blobs for all 10 frames once it came back as a fragment (not only
     # while its box still is one): IDF1 27.20, look-alike switches 365. 0 disables.
     restored_resize_frames: int = 10

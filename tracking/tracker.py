@@ -473,7 +473,9 @@ class Tracker:
 
     def _known_areas(self) -> np.ndarray:
         """Per entry, the area a fresh restoration from a fragment is judged by (0: its box's);
-        see ``TrackerConfig.restored_resize_frames``."""
+        see ``TrackerConfig.restored_resize_frames``. The window counts the entry's age: from
+        the restoration for a detection or scan restored as a new entry, from its birth for a
+        tentative track a lost target claimed (it has what is left of the window)."""
         cfg = self.config
         out = np.zeros(len(self._entries))
         for i, e in enumerate(self._entries):
