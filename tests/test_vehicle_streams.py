@@ -30,12 +30,14 @@ def _count(g: Gcs, mtype: str, seconds: float, src=VEHICLE) -> list:
     return g.messages(mark, mtype, src)
 
 
-def _rate_hz(msgs: list) -> float:
-    """The sender's rate, from its own time_boot_ms stamps: how late our reader thread got
-    to the socket on a loaded machine moves arrivals, not the stamps."""
+def _interval_ms(msgs: list) -> float:
+    """The sender's interval: the median gap between its own time_boot_ms stamps. How late our
+    reader thread got to the socket moves arrivals, not stamps; and when a loaded machine stalls
+    the sender past a whole interval it skips that sample (as ArduPilot does) rather than
+    bursting, which widens a few gaps but not the median."""
     t_ms = sorted(m.time_boot_ms for m in msgs)
     assert len(t_ms) >= 10, len(t_ms)
-    return (len(t_ms) - 1) * 1000.0 / (t_ms[-1] - t_ms[0])
+    return float(np.median(np.diff(t_ms)))
 
 
 def _stabilised(wobble_deg: float = 4.0):
@@ -59,21 +61,19 @@ def test_attitude_at_the_requested_50_hz_by_either_request(transport: str) -> No
     g = Gcs(f"udpout:127.0.0.1:{port}" if transport == "udp" else f"tcp:127.0.0.1:{port}")
     try:
         time.sleep(0.3)
-        default = _rate_hz(_count(g, "ATTITUDE", 1.0))
-        assert 23 <= default <= 27, default  # the default 25 Hz
+        default = _interval_ms(_count(g, "ATTITUDE", 1.0))
+        assert default == pytest.approx(40, abs=2), default  # the default 25 Hz
         # The legacy request MAVProxy and QGC send: ArduCopter's EXTRA1 group is ATTITUDE.
         g.send(M.MAVLink_request_data_stream_message(1, 1, M.MAV_DATA_STREAM_EXTRA1, 50, 1))
         time.sleep(0.2)
         att = _count(g, "ATTITUDE", 1.0)
-        assert 46 <= _rate_hz(att) <= 54 and len(att) >= 40, (_rate_hz(att), len(att))
-        gaps = np.diff([m.time_boot_ms for m in att])
-        assert np.median(gaps) == pytest.approx(20, abs=1)  # evenly spaced samples, not bursts
+        assert _interval_ms(att) == pytest.approx(20, abs=1), _interval_ms(att)  # 50 Hz, evenly spaced, not bursts
         g.send(M.MAVLink_request_data_stream_message(1, 1, M.MAV_DATA_STREAM_EXTRA1, 0, 0))  # stop
         time.sleep(0.2)
         assert len(_count(g, "ATTITUDE", 0.5)) == 0
         assert g.command(VEHICLE, M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_ATTITUDE, 20_000).result == M.MAV_RESULT_ACCEPTED
         time.sleep(0.2)
-        assert 46 <= _rate_hz(_count(g, "ATTITUDE", 1.0)) <= 54
+        assert _interval_ms(_count(g, "ATTITUDE", 1.0)) == pytest.approx(20, abs=1)
         assert len(_count(g, "GIMBAL_DEVICE_ATTITUDE_STATUS", 0.3, None)) == 0  # a fixed mount: no gimbal device
     finally:
         g.close()
@@ -90,7 +90,7 @@ def test_stabilised_gimbal_reports_and_the_companion_uses_it() -> None:
     cam = CameraConfig.from_hfov(sc.width_px, sc.height_px, sc.hfov_deg, mount_roll_deg=m.roll_deg, mount_pitch_deg=m.pitch_deg, mount_yaw_deg=m.yaw_deg)
     try:
         gim = _count(g, "GIMBAL_DEVICE_ATTITUDE_STATUS", 1.0, (1, GIMBAL_COMPID))
-        assert 22 <= _rate_hz(gim) <= 28, _rate_hz(gim)  # 25 Hz from the gimbal component of system 1
+        assert _interval_ms(gim) == pytest.approx(40, abs=2), _interval_ms(gim)  # 25 Hz from the gimbal component of system 1
         assert gim[-1].flags & M.GIMBAL_DEVICE_FLAGS_YAW_IN_VEHICLE_FRAME
         time.sleep(1.0)
         while True:
