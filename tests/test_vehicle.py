@@ -17,6 +17,7 @@ import threading
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from companion.mavlink import (
@@ -173,7 +174,11 @@ def test_camera_telemetry_matches_the_flight(system: System) -> None:
     pos = [s for s in samples if isinstance(s, PositionTelemetry)]
     att = [s for s in samples if isinstance(s, AttitudeTelemetry)]
     st = [s for s in samples if isinstance(s, SystemTimeTelemetry)]
-    assert 8 <= len(pos) <= 12 and 40 <= len(att) <= 55 and st, (len(pos), len(att), len(st))  # the camera asked for 50 Hz
+    # The sender's intervals from its own stamps (a loaded machine that stalls the vehicle past
+    # an interval makes it skip samples, which a count would read as a slower rate).
+    pos_gap_ms, att_gap_ms = (float(np.median(np.diff(sorted(s.boot_ms for s in xs)))) for xs in (pos, att))
+    assert len(pos) >= 5 and len(att) >= 25 and st, (len(pos), len(att), len(st))
+    assert (pos_gap_ms, att_gap_ms) == pytest.approx((100, 20), abs=2)  # 10 Hz, and the 50 Hz the camera asked for
     sc = v.scenario
     climbing = []
     for p in pos:
