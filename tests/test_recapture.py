@@ -117,6 +117,46 @@ def test_a_target_restored_from_a_fragment_takes_its_whole_blob() -> None:
     assert without[-1].xywh_px[2] * without[-1].xywh_px[3] == pytest.approx(8 * 18)  # kept a fragment
 
 
+def test_a_target_claiming_a_track_born_of_a_merged_blob_takes_the_claimed_detections_size() -> None:
+    """pan-convoy seed 3, frames 380-381: two cars came back into view as one 56x23 blob (too
+    large to be either lost car: a new tentative track), and the next frame the lost car 2
+    claimed that track from a 31x14 detection. The track had been smoothing the pair's size
+    and kept a box about 50 px wide for ten frames, half on the other car, which came back
+    under a new ID. The claimed detection is the car's size."""
+    trk = Tracker(TrackerConfig(), ids=itertools.count(1))
+    for k in range(10):
+        trk.update(_dets((300 + 2 * k, 200, 20, 14)), np.eye(3), 0.04, (640, 480))
+    (car,) = trk.tracks
+    for _ in range(200):  # out of sight: coasts, then is removed (lost, not dropped)
+        trk.update(_dets(), np.eye(3), 0.04, (640, 480))
+        if trk.removed:
+            break
+    assert [t.id for t in trk.removed] == [car.id]
+    asked = []
+
+    def claim(box, flow, taken):
+        asked.append(tuple(box))
+        return car.id if box[2] * box[3] <= 2.5 * 20 * 14 else None  # the pool refuses an outgrown blob
+
+    (pair,) = trk.update(_dets((556, 136, 56, 23)), np.eye(3), 0.04, (640, 480), claim=claim)
+    assert pair.id != car.id and pair.state is TrackState.TENTATIVE
+    (t,) = trk.update(_dets((523, 131, 31, 14)), np.eye(3), 0.04, (640, 480), claim=claim)
+    assert asked == [(556, 136, 56, 23), (523, 131, 31, 14)]
+    assert (t.id, t.state) == (car.id, TrackState.CONFIRMED)
+    assert t.xywh_px[2:] == pytest.approx((31, 14))
+    # A claim from a detection no larger than the target was keeps the usual smoothing.
+    trk2 = Tracker(TrackerConfig(), ids=itertools.count(1))
+    for k in range(10):
+        trk2.update(_dets((300 + 2 * k, 200, 20, 14)), np.eye(3), 0.04, (640, 480))
+    for _ in range(200):
+        trk2.update(_dets(), np.eye(3), 0.04, (640, 480))
+        if trk2.removed:
+            break
+    trk2.update(_dets((556, 136, 24, 16)), np.eye(3), 0.04, (640, 480), claim=lambda box, flow, taken: None)
+    (t2,) = trk2.update(_dets((560, 136, 20, 14)), np.eye(3), 0.04, (640, 480), claim=lambda box, flow, taken: 1)
+    assert t2.id == 1 and t2.xywh_px[2:] == pytest.approx((24 - 0.15 * 4, 16 - 0.15 * 2))
+
+
 def test_restore_refuses_a_live_id() -> None:
     trk = Tracker(TrackerConfig(), ids=itertools.count(1))
     trk.update(_dets((10, 10, 20, 10)), np.eye(3), 0.04, (640, 480))

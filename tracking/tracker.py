@@ -433,6 +433,12 @@ class Tracker:
                 if old is not None:
                     e.id, e.state, e.hits = int(old), TrackState.CONFIRMED, max(e.hits, cfg.confirm_hits)
                     e.restored = True
+                    lost = self._lost_area.get(e.id, 0.0)
+                    if lost > 0 and e.filt.wh_px[0] * e.filt.wh_px[1] > cfg.association.resize_max_area_ratio * lost:
+                        # Born of a blob that held the target and a neighbour (pan-convoy seed 3,
+                        # frame 381: two cars back in view, 56x23): the detection the claim was
+                        # judged on is the target's size, not the pair's the track was smoothing.
+                        e.filt.wh_px = np.asarray(box[2:], float).copy()
             if e.probation and cfg.restore_probation_s and e.undetected_s > cfg.restore_probation_s + 1e-9:
                 e.state = TrackState.REMOVED
             if e.state is TrackState.REMOVED:
