@@ -214,6 +214,35 @@ def test_a_track_in_a_convoys_merged_blob_does_not_take_the_car_behind(ahead_onl
             assert a.track_action[1] == TrackAction.NEAR and a.track_det[1] == 2 and a.new_dets.size == 0
 
 
+@pytest.mark.parametrize("behind_max_boxes", [0.5, None])
+def test_a_track_in_a_merged_blob_does_not_take_the_car_behind_at_the_blobs_rear_end(behind_max_boxes) -> None:
+    """pan-convoy seed 9, frame 119 (boxes as traced, cars driving left): car 7's track lies in
+    a blob of car 7 and car 8 behind it, and car 8 is also detected on its own at the blob's
+    rear end, inside the blob, 1.8 track sizes behind the track and inside the near gate.
+    Taken, car 7's track would jump onto car 8 (the swap seen there). A detection at most half
+    a size behind (the car's own, off by the prediction's error) is still taken."""
+    trk = np.array([(546, 116, 24, 15)], float)
+    heading = np.array([[-57.0, 6.0]])
+    cfg = AssociationConfig(merge_near_behind_max_boxes=behind_max_boxes)
+    a = associate(np.array([(548, 103, 68, 30), (587, 104, 29, 11)], float), trk, cfg, heading=heading)
+    assert a.flags[0, 0] == Flag.MERGE
+    if behind_max_boxes is None:
+        assert a.track_action.tolist() == [TrackAction.NEAR] and a.track_det.tolist() == [1]
+    else:
+        assert a.track_action.tolist() == [TrackAction.MERGE] and a.new_dets.tolist() == [1]
+    # The car's own detection off the prediction by 9 px back and 10 px across (0.33 sizes
+    # behind), overlapping the track only weakly, inside a blob around both.
+    own_dets = np.array([(540, 103, 76, 40), (555, 126, 24, 15)], float)
+    own = associate(own_dets, trk, cfg, heading=heading)
+    assert own.flags[0, 1] == Flag.WEAK
+    assert own.track_action.tolist() == [TrackAction.NEAR] and own.track_det.tolist() == [1]
+    strict = associate(own_dets, trk, AssociationConfig(merge_near_behind_max_boxes=0.2), heading=heading)
+    assert strict.track_action.tolist() == [TrackAction.MERGE]
+    # Unknown heading: nothing is behind, the detection inside the blob is taken.
+    unknown = associate(np.array([(548, 103, 68, 30), (587, 104, 29, 11)], float), trk, cfg, heading=np.full((1, 2), np.nan))
+    assert unknown.track_action.tolist() == [TrackAction.NEAR]
+
+
 def test_a_track_in_a_merged_blob_takes_its_car_coming_out_ahead() -> None:
     """occlusion seed 1, frame 229 (boxes as traced): car 1's track, held back inside another
     car's blob while car 1 drove under an occluder, and car 1's front emerging 1.9 track sizes

@@ -571,6 +571,7 @@ def test_bad_dt_is_refused() -> None:
     (TrackerConfig, "merge_near_on_course", 1, "a bool"),
     (AssociationConfig, "overlap_th", 1.0, "in (0, 1)"),
     (AssociationConfig, "merge_near_ahead", "yes", "a bool"),
+    (AssociationConfig, "merge_near_behind_max_boxes", -0.5, "None or a finite number >= 0"),
     (AssociationConfig, "split_resize_max_area_ratio", 0.5, "a number >= 1 (inf: no limit)"),
 ])
 def test_config_errors_name_the_field(cls: type, field: str, value: float, allowed: str) -> None:

@@ -35,7 +35,9 @@ detection, in this order (each step sees only what the earlier ones left free):
    the persistency rule carried over from an earlier frame); left new, it would be born again
    beside its own track, or claimed by a lost look-alike. With ``merge_near_ahead`` such a
    track takes a detection clear of the blob it lies in only ahead of it along its
-   ``heading``: behind it, in a convoy, is the next car; ``near_course`` (the tracker's: where
+   ``heading``: behind it, in a convoy, is the next car; inside the blob too, once more than
+   ``merge_near_behind_max_boxes`` track sizes behind (the blob's rear end is the car behind,
+   detected on its own); ``near_course`` (the tracker's: where
    the car's course since its last detection can have taken it) narrows that to where it can
    be: ahead by more than a car can drive is the car in front. ``associate``'s ``near_ok``
    leaves some tracks out of this step (the tracker's scan restorations on probation).
@@ -123,22 +125,26 @@ def _greedy(score: np.ndarray, valid: np.ndarray) -> list[tuple[int, int]]:
 
 
 def _behind_merge(action: np.ndarray, track_det: np.ndarray, d: np.ndarray, ct: np.ndarray, cd: np.ndarray,
-                  heading: np.ndarray | None) -> np.ndarray:
+                  heading: np.ndarray | None, size_px: np.ndarray, behind_max_boxes: float | None) -> np.ndarray:
     """(tracks, dets): the detections a track left in a Merge may not take as near ones: those
     clear of the blob it lies in and not ahead of it along its ``heading`` (all clear of the
-    blob where the heading is unknown)."""
+    blob where the heading is unknown), and those more than ``behind_max_boxes`` of its
+    ``size_px`` behind it along its heading (None: none inside the blob refused)."""
     out = np.zeros((len(ct), len(cd)), bool)
     rows = np.flatnonzero(action == TrackAction.MERGE)
     if len(rows) == 0:
         return out
     clear = intersection_area(d[track_det[rows]], d) <= 0  # (merge rows, dets)
     if heading is None:
-        ahead = np.zeros_like(clear)
-    else:
-        v = np.asarray(heading, float).reshape(-1, 2)[rows]
-        with np.errstate(invalid="ignore"):
-            ahead = np.einsum("tdk,tk->td", cd[None, :, :] - ct[rows, None, :], v) > 0  # NaN heading: not ahead
-    out[rows] = clear & ~ahead
+        out[rows] = clear
+        return out
+    v = np.asarray(heading, float).reshape(-1, 2)[rows]
+    speed = np.linalg.norm(v, axis=1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        along = np.einsum("tdk,tk->td", cd[None, :, :] - ct[rows, None, :], v / speed[:, None])  # NaN: unknown
+    out[rows] = clear & ~(along > 0)
+    if behind_max_boxes is not None:
+        out[rows] |= along < -behind_max_boxes * np.asarray(size_px, float)[rows, None]
     return out
 
 
@@ -204,7 +210,7 @@ def associate(det_xywh_px: np.ndarray, trk_xywh_px: np.ndarray, config: Associat
         dist = np.linalg.norm(ct[:, None, :] - cd[None, :, :], axis=2) / np.maximum(size, 1e-9)
         near = (dist <= config.near_gate) & (size > 0) & free_t[:, None] & new_d[None, :]
         if config.merge_near_ahead:
-            near &= ~_behind_merge(action, track_det, d, ct, cd, heading)
+            near &= ~_behind_merge(action, track_det, d, ct, cd, heading, size[:, 0], config.merge_near_behind_max_boxes)
         if near_course is not None:
             near &= np.asarray(near_course, bool).reshape(len(t), len(d)) | (action != TrackAction.MERGE)[:, None]
         if near_ok is not None:

@@ -58,6 +58,14 @@ class AssociationConfig:
     # and a truck that takes another course from a refused jump on); 8 more clips (occlusion
     # and pan-convoy, seeds 4-7): all but one identical. Heading: TrackerConfig's travel velocity.
     merge_near_ahead: bool = True
+    # ... and a near detection inside that blob only if it lies no more than this many track
+    # sizes behind the track along its travel (None: any inside the blob): the blob's far end
+    # behind the car is the car behind (pan-convoy seed 9, frame 119: a car's track held in a
+    # blob of it and the car behind took that car's own detection at the blob's rear end, 1.8
+    # sizes behind, and the two swapped). 44 clips (bench.pntrack's 5 scenarios, seeds 0-3, 16
+    # occlusion and 12 pan-convoy in all; full system): look-alike switches 361 -> 357
+    # (pan-convoy 15 -> 13), ID switches 466 -> 462, MOTA and IDF1 sums unchanged to 0.001.
+    merge_near_behind_max_boxes: float | None = 0.5
 
     def __post_init__(self) -> None:
         _require(self, "overlap_th", _finite(self.overlap_th) and 0 < self.overlap_th < 1, "in (0, 1)")
@@ -69,6 +77,8 @@ class AssociationConfig:
                  "a number >= 1 (inf: no limit)")
         _require(self, "near_gate", _finite(self.near_gate) and self.near_gate >= 0, "a finite number >= 0")
         _require(self, "merge_near_ahead", isinstance(self.merge_near_ahead, bool), "a bool")
+        _require(self, "merge_near_behind_max_boxes", self.merge_near_behind_max_boxes is None or (
+            _finite(self.merge_near_behind_max_boxes) and self.merge_near_behind_max_boxes >= 0), "None or a finite number >= 0")
 
 
 @dataclass(frozen=True, slots=True)
