@@ -62,8 +62,8 @@ class AssociationConfig:
     # sizes behind the track along its travel (None: any inside the blob): the blob's far end
     # behind the car is the car behind (pan-convoy seed 9, frame 119: a car's track held in a
     # blob of it and the car behind took that car's own detection at the blob's rear end, 1.8
-    # sizes behind, and the two swapped). 44 clips (bench.pntrack's 5 scenarios, seeds 0-3, 16
-    # occlusion and 12 pan-convoy in all; full system): look-alike switches 361 -> 357
+    # sizes behind, and the two swapped). 44 clips (out-of-view and orbit seeds 0-3, busy 0-7,
+    # occlusion 0-15, pan-convoy 0-11; full system): look-alike switches 361 -> 357
     # (pan-convoy 15 -> 13), ID switches 466 -> 462, MOTA and IDF1 sums unchanged to 0.001.
     merge_near_behind_max_boxes: float | None = 0.5
 
