@@ -120,9 +120,9 @@ def test_a_target_restored_from_a_fragment_takes_its_whole_blob() -> None:
 def test_a_target_claiming_a_track_born_of_a_merged_blob_takes_the_claimed_detections_size() -> None:
     """pan-convoy seed 3, frames 380-381: two cars came back into view as one 56x23 blob (too
     large to be either lost car: a new tentative track), and the next frame the lost car 2
-    claimed that track from a 31x14 detection. The track had been smoothing the pair's size
-    and kept a box about 50 px wide for ten frames, half on the other car, which came back
-    under a new ID. The claimed detection is the car's size."""
+    claimed that track from a 31x14 detection. The track had been smoothing the pair's size:
+    over the next ten frames its box went from 53 to 34 px wide (the cars are about 20),
+    partly on the other car. The claimed detection is the car's size."""
     trk = Tracker(TrackerConfig(), ids=itertools.count(1))
     for k in range(10):
         trk.update(_dets((300 + 2 * k, 200, 20, 14)), np.eye(3), 0.04, (640, 480))
