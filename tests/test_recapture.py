@@ -14,7 +14,7 @@ from tracking.learning.config import ReacquireConfig
 from tracking.learning.pool import LostTarget
 from tracking.track_config import TrackerConfig
 from tracking.association import TrackAction
-from tracking.tracker import Tracker, TrackState, published
+from tracking.tracker import Track, Tracker, TrackState, published
 from tracking.types import Detections
 
 
@@ -83,19 +83,26 @@ def test_a_tentative_track_may_be_claimed_in_the_frame_it_would_be_shown(when_co
     assert [x.id for x in published(trk.tracks)] == [t.id]
 
 
-def _restored_from_a_fragment(frames: int) -> list:
-    """A car confirmed at 11x28, lost, claimed back from an 8x18 fragment, then its whole blob
-    (26x27) for five frames: the track after each of those frames."""
-    trk = Tracker(dataclasses.replace(TrackerConfig(), restored_resize_frames=frames), ids=itertools.count(1))
+def _a_lost_car(config: TrackerConfig, w_px: float, h_px: float) -> tuple[Tracker, Track]:
+    """A tracker whose one car, confirmed at ``w_px`` x ``h_px``, drove out of sight: it
+    coasted, then was removed (lost, not dropped). Returns the tracker and the car's track."""
+    trk = Tracker(config, ids=itertools.count(1))
     for k in range(10):
-        trk.update(_dets((300 + 2 * k, 200, 11, 28)), np.eye(3), 0.04, (640, 480))
+        trk.update(_dets((300 + 2 * k, 200, w_px, h_px)), np.eye(3), 0.04, (640, 480))
     (car,) = trk.tracks
     assert car.state is TrackState.CONFIRMED
-    for _ in range(200):  # it drives out of sight: coasts, then is removed (lost, not dropped)
+    for _ in range(200):
         trk.update(_dets(), np.eye(3), 0.04, (640, 480))
         if trk.removed:
             break
     assert [t.id for t in trk.removed] == [car.id] and not trk.dropped
+    return trk, car
+
+
+def _restored_from_a_fragment(frames: int) -> list:
+    """A car confirmed at 11x28, lost, claimed back from an 8x18 fragment, then its whole blob
+    (26x27) for five frames: the track after each of those frames."""
+    trk, car = _a_lost_car(dataclasses.replace(TrackerConfig(), restored_resize_frames=frames), 11, 28)
     (t,) = trk.update(_dets((469, 391, 8, 18)), np.eye(3), 0.04, (640, 480), claim=lambda box, flow, taken: car.id)
     assert (t.id, t.state, t.xywh_px) == (car.id, TrackState.CONFIRMED, (469, 391, 8, 18))
     return [trk.update(_dets((466 - k, 382 - k, 26, 27)), np.eye(3), 0.04, (640, 480))[0] for k in range(5)]
@@ -123,15 +130,7 @@ def test_a_target_claiming_a_track_born_of_a_merged_blob_takes_the_claimed_detec
     claimed that track from a 31x14 detection. The track had been smoothing the pair's size:
     over the next ten frames its box went from 53 to 34 px wide (the cars are about 20),
     partly on the other car. The claimed detection is the car's size."""
-    trk = Tracker(TrackerConfig(), ids=itertools.count(1))
-    for k in range(10):
-        trk.update(_dets((300 + 2 * k, 200, 20, 14)), np.eye(3), 0.04, (640, 480))
-    (car,) = trk.tracks
-    for _ in range(200):  # out of sight: coasts, then is removed (lost, not dropped)
-        trk.update(_dets(), np.eye(3), 0.04, (640, 480))
-        if trk.removed:
-            break
-    assert [t.id for t in trk.removed] == [car.id]
+    trk, car = _a_lost_car(TrackerConfig(), 20, 14)
     asked = []
 
     def claim(box, flow, taken):
@@ -145,16 +144,10 @@ def test_a_target_claiming_a_track_born_of_a_merged_blob_takes_the_claimed_detec
     assert (t.id, t.state) == (car.id, TrackState.CONFIRMED)
     assert t.xywh_px[2:] == pytest.approx((31, 14))
     # A claim from a detection no larger than the target was keeps the usual smoothing.
-    trk2 = Tracker(TrackerConfig(), ids=itertools.count(1))
-    for k in range(10):
-        trk2.update(_dets((300 + 2 * k, 200, 20, 14)), np.eye(3), 0.04, (640, 480))
-    for _ in range(200):
-        trk2.update(_dets(), np.eye(3), 0.04, (640, 480))
-        if trk2.removed:
-            break
+    trk2, car2 = _a_lost_car(TrackerConfig(), 20, 14)
     trk2.update(_dets((556, 136, 24, 16)), np.eye(3), 0.04, (640, 480), claim=lambda box, flow, taken: None)
-    (t2,) = trk2.update(_dets((560, 136, 20, 14)), np.eye(3), 0.04, (640, 480), claim=lambda box, flow, taken: 1)
-    assert t2.id == 1 and t2.xywh_px[2:] == pytest.approx((24 - 0.15 * 4, 16 - 0.15 * 2))
+    (t2,) = trk2.update(_dets((560, 136, 20, 14)), np.eye(3), 0.04, (640, 480), claim=lambda box, flow, taken: car2.id)
+    assert t2.id == car2.id and t2.xywh_px[2:] == pytest.approx((24 - 0.15 * 4, 16 - 0.15 * 2))
 
 
 def test_restore_refuses_a_live_id() -> None:
