@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import socket
+import statistics
 import threading
 import time
 from typing import Callable
@@ -16,6 +17,16 @@ def free_port() -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
+
+
+def median_gap_s(arrivals: list[tuple[float, object]]) -> float:
+    """The median gap between ``(arrival_s, msg)`` entries: a stream's interval. A sender
+    stalled past an interval skips a sample (one long gap), a stalled reader drains a burst
+    (short ones); neither moves the median unless it hits most of the window, while a count of
+    messages over a window drops with each skip."""
+    t_s = sorted(t for t, _ in arrivals)
+    assert len(t_s) >= 5, len(t_s)
+    return statistics.median(b - a for a, b in zip(t_s, t_s[1:]))
 
 
 class Gcs:

@@ -36,7 +36,7 @@ from companion.mavlink import (
 )
 from companion.mavlink import camera as cam
 from companion.mavlink.dialect import mavlink2 as M
-from mavlink_gcs import Gcs, free_port
+from mavlink_gcs import Gcs, free_port, median_gap_s
 from sitl.flight import uav_state
 from sitl.scenarios import build
 from sitl.vehicle import SimVehicle, VehicleConfig, is_for, main, route, run_vehicle
@@ -137,9 +137,9 @@ def test_track_rectangle_then_status_at_the_requested_interval(system: System) -
     time.sleep(0.15)
     mark = g.mark()
     time.sleep(1.0)
-    got = g.messages(mark, "CAMERA_TRACKING_IMAGE_STATUS", CAMERA)
-    assert 8 <= len(got) <= 12, len(got)  # 10 Hz
-    last = got[-1]
+    arrivals = g.since(mark, "CAMERA_TRACKING_IMAGE_STATUS", CAMERA)
+    assert len(arrivals) >= 5 and median_gap_s(arrivals) == pytest.approx(0.1, abs=0.02), len(arrivals)  # 10 Hz
+    last = arrivals[-1][1]
     assert (last.tracking_status, last.tracking_mode) == (M.CAMERA_TRACKING_STATUS_FLAGS_ACTIVE, M.CAMERA_TRACKING_MODE_RECTANGLE)
     assert (last.rec_top_x, last.rec_top_y, last.rec_bottom_x, last.rec_bottom_y) == pytest.approx(rect, abs=1e-6)
     # Coasting shows as ERROR, stop tracking as IDLE.
