@@ -19,14 +19,14 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def median_gap_s(arrivals: list[tuple[float, object]]) -> float:
-    """The median gap between ``(arrival_s, msg)`` entries: a stream's interval. A sender
-    stalled past an interval skips a sample (one long gap), a stalled reader drains a burst
-    (short ones); neither moves the median unless it hits most of the window, while a count of
-    messages over a window drops with each skip."""
-    t_s = sorted(t for t, _ in arrivals)
-    assert len(t_s) >= 5, len(t_s)
-    return statistics.median(b - a for a, b in zip(t_s, t_s[1:]))
+def median_gap(times: list[float]) -> float:
+    """The median gap between successive ``times`` (send stamps or arrivals, any unit): a
+    stream's interval. A sender stalled past an interval skips a sample (one long gap), a
+    stalled reader drains a burst (short ones); neither moves the median unless it hits most of
+    the window, while a count of messages over a window drops with each skip."""
+    t = sorted(times)
+    assert len(t) >= 5, len(t)
+    return statistics.median(b - a for a, b in zip(t, t[1:]))
 
 
 class Gcs:

@@ -10,7 +10,6 @@ import math
 import os
 import queue
 import socket
-import statistics
 import threading
 import time
 
@@ -32,7 +31,7 @@ from companion.mavlink import (
 )
 from companion.mavlink import camera as cam
 from companion.mavlink.dialect import mavlink2 as M, new_mavlink, signing_timestamp
-from mavlink_gcs import Gcs, free_port, median_gap_s
+from mavlink_gcs import Gcs, free_port, median_gap
 
 
 ORIGIN = cam.CommandOrigin(255, 190, 0, 0.0)
@@ -303,7 +302,8 @@ def test_message_interval_sets_the_stream_rate(camera_udp) -> None:
     mark = g.mark()
     time.sleep(1.0)
     got = g.since(mark, "CAMERA_TRACKING_IMAGE_STATUS")
-    assert len(got) >= 10 and median_gap_s(got) == pytest.approx(0.05, abs=0.01), (len(got), median_gap_s(got))  # 20 Hz
+    gap_s = median_gap([t for t, _ in got])  # CAMERA_TRACKING_IMAGE_STATUS has no stamp: arrivals
+    assert len(got) >= 10 and gap_s == pytest.approx(0.05, abs=0.01), (len(got), gap_s)  # 20 Hz
     assert g.command((1, 100), M.MAV_CMD_SET_MESSAGE_INTERVAL, cam.ID_IMAGE_STATUS, -1).result == M.MAV_RESULT_ACCEPTED
     time.sleep(0.05)
     mark = g.mark()
@@ -323,9 +323,7 @@ def test_follow_target_under_its_own_sysid(camera_udp) -> None:
     mark = g.mark()
     time.sleep(0.8)
     ft = g.since(mark, "FOLLOW_TARGET")
-    stamps_ms = sorted(m.timestamp for _, m in ft)  # the camera's own send times
-    assert len(ft) >= 5, stamps_ms
-    assert statistics.median(b - a for a, b in zip(stamps_ms, stamps_ms[1:])) == pytest.approx(100, abs=5)  # 10 Hz
+    assert median_gap([m.timestamp for _, m in ft]) == pytest.approx(100, abs=5)  # 10 Hz, by the camera's own stamps
     m = ft[-1][1]
     assert (m.get_srcSystem(), m.lat, m.lon, m.est_capabilities) == (CFG.follow_sysid, 305000000, -865000000, 3)
     geo = g.wait(lambda m: m.get_type() == "CAMERA_TRACKING_GEO_STATUS", 1.5, mark)

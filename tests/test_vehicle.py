@@ -17,7 +17,6 @@ import threading
 import time
 from pathlib import Path
 
-import numpy as np
 import pytest
 
 from companion.mavlink import (
@@ -36,7 +35,7 @@ from companion.mavlink import (
 )
 from companion.mavlink import camera as cam
 from companion.mavlink.dialect import mavlink2 as M
-from mavlink_gcs import Gcs, free_port, median_gap_s
+from mavlink_gcs import Gcs, free_port, median_gap
 from sitl.flight import uav_state
 from sitl.scenarios import build
 from sitl.vehicle import SimVehicle, VehicleConfig, is_for, main, route, run_vehicle
@@ -138,7 +137,7 @@ def test_track_rectangle_then_status_at_the_requested_interval(system: System) -
     mark = g.mark()
     time.sleep(1.0)
     arrivals = g.since(mark, "CAMERA_TRACKING_IMAGE_STATUS", CAMERA)
-    assert len(arrivals) >= 5 and median_gap_s(arrivals) == pytest.approx(0.1, abs=0.02), len(arrivals)  # 10 Hz
+    assert median_gap([t for t, _ in arrivals]) == pytest.approx(0.1, abs=0.02)  # 10 Hz (no stamp: arrivals)
     last = arrivals[-1][1]
     assert (last.tracking_status, last.tracking_mode) == (M.CAMERA_TRACKING_STATUS_FLAGS_ACTIVE, M.CAMERA_TRACKING_MODE_RECTANGLE)
     assert (last.rec_top_x, last.rec_top_y, last.rec_bottom_x, last.rec_bottom_y) == pytest.approx(rect, abs=1e-6)
@@ -176,7 +175,7 @@ def test_camera_telemetry_matches_the_flight(system: System) -> None:
     st = [s for s in samples if isinstance(s, SystemTimeTelemetry)]
     # The sender's intervals from its own stamps (a loaded machine that stalls the vehicle past
     # an interval makes it skip samples, which a count would read as a slower rate).
-    pos_gap_ms, att_gap_ms = (float(np.median(np.diff(sorted(s.boot_ms for s in xs)))) for xs in (pos, att))
+    pos_gap_ms, att_gap_ms = (median_gap([s.boot_ms for s in xs]) for xs in (pos, att))
     assert len(pos) >= 5 and len(att) >= 25 and st, (len(pos), len(att), len(st))
     assert (pos_gap_ms, att_gap_ms) == pytest.approx((100, 20), abs=2)  # 10 Hz, and the 50 Hz the camera asked for
     sc = v.scenario

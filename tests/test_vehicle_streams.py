@@ -16,7 +16,7 @@ from companion.camera import CameraConfig
 from companion.mavlink import CameraLinkConfig, MavlinkCamera
 from companion.mavlink.dialect import mavlink2 as M
 from companion.telemetry import TelemetryBuffer, TelemetryBufferConfig
-from mavlink_gcs import Gcs
+from mavlink_gcs import Gcs, median_gap
 from sitl.flight import camera_pose, uav_state
 from sitl.scenarios import build
 from sitl.vehicle import GIMBAL_COMPID, SimVehicle, data_stream_intervals
@@ -31,13 +31,9 @@ def _count(g: Gcs, mtype: str, seconds: float, src=VEHICLE) -> list:
 
 
 def _interval_ms(msgs: list) -> float:
-    """The sender's interval: the median gap between its own time_boot_ms stamps. How late our
-    reader thread got to the socket moves arrivals, not stamps; and when a loaded machine stalls
-    the sender past a whole interval it skips that sample (as ArduPilot does) rather than
-    bursting, which widens a few gaps but not the median."""
-    t_ms = sorted(m.time_boot_ms for m in msgs)
-    assert len(t_ms) >= 10, len(t_ms)
-    return float(np.median(np.diff(t_ms)))
+    """The sender's interval, from its own time_boot_ms stamps (:func:`mavlink_gcs.median_gap`):
+    how late our reader thread got to the socket moves arrivals, not stamps."""
+    return median_gap([m.time_boot_ms for m in msgs])
 
 
 def _stabilised(wobble_deg: float = 4.0):
