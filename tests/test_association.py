@@ -224,7 +224,8 @@ def test_a_track_in_a_merged_blob_does_not_take_the_car_behind_at_the_blobs_rear
     trk = np.array([(546, 116, 24, 15)], float)
     heading = np.array([[-57.0, 6.0]])
     cfg = AssociationConfig(merge_near_behind_max_boxes=behind_max_boxes)
-    a = associate(np.array([(548, 103, 68, 30), (587, 104, 29, 11)], float), trk, cfg, heading=heading)
+    blob_and_car_behind = np.array([(548, 103, 68, 30), (587, 104, 29, 11)], float)
+    a = associate(blob_and_car_behind, trk, cfg, heading=heading)
     assert a.flags[0, 0] == Flag.MERGE
     if behind_max_boxes is None:
         assert a.track_action.tolist() == [TrackAction.NEAR] and a.track_det.tolist() == [1]
@@ -239,7 +240,7 @@ def test_a_track_in_a_merged_blob_does_not_take_the_car_behind_at_the_blobs_rear
     strict = associate(own_dets, trk, AssociationConfig(merge_near_behind_max_boxes=0.2), heading=heading)
     assert strict.track_action.tolist() == [TrackAction.MERGE]
     # Unknown heading: nothing is behind, the detection inside the blob is taken.
-    unknown = associate(np.array([(548, 103, 68, 30), (587, 104, 29, 11)], float), trk, cfg, heading=np.full((1, 2), np.nan))
+    unknown = associate(blob_and_car_behind, trk, cfg, heading=np.full((1, 2), np.nan))
     assert unknown.track_action.tolist() == [TrackAction.NEAR]
 
 
