@@ -450,7 +450,7 @@ class Tracker:
                     cfg.share_lost_in_merge and e.action is TrackAction.MERGE)
                 (dropped if rare else removed).append(e)
                 if not rare:  # the size a restoration from a fragment is judged by
-                    self._lost_area[e.id] = float(e.filt.xywh_px[2] * e.filt.xywh_px[3])
+                    self._lost_area[e.id] = float(e.filt.wh_px[0] * e.filt.wh_px[1])
                     self._lost_area.move_to_end(e.id)
                     while len(self._lost_area) > _LOST_AREAS_KEPT:
                         self._lost_area.popitem(last=False)
@@ -487,7 +487,7 @@ class Tracker:
         for i, e in enumerate(self._entries):
             lost = self._lost_area.get(e.id, 0.0)
             if e.restored and e.age <= cfg.restored_resize_frames and (
-                    e.filt.xywh_px[2] * e.filt.xywh_px[3] * cfg.restored_fragment_ratio <= lost):
+                    e.filt.wh_px[0] * e.filt.wh_px[1] * cfg.restored_fragment_ratio <= lost):
                 out[i] = lost
         return out
 
