@@ -9,7 +9,7 @@ from sitl import scenarios
 from sitl.render import Simulator
 from sitl.telemetry import TelemetryConfig, telemetry_at_frames
 from tracking.geometry import apply_homography
-from tracking.prior import TelemetryPose, homography_prior
+from tracking.prior import TelemetryPose, homography_prior, telemetry_prior
 
 GRID = np.stack(np.meshgrid(np.linspace(0, 640, 9), np.linspace(0, 480, 7)), -1).reshape(-1, 2)
 
@@ -43,6 +43,33 @@ def test_noisy_telemetry_prior_is_close_and_rotation_only_is_worse_when_moving()
         rot.append(_err_px(homography_prior(sim.k, r_bc, *no_pos), truth).mean())
     assert np.mean(full) < 3.0
     assert np.mean(rot) > 3 * np.mean(full)  # 2 m of travel in 0.2 s shows at 60 m
+
+
+@pytest.mark.parametrize("name", ["pan-convoy", "orbit"])
+def test_the_prior_maps_the_frames_pixels_to_the_simulators_ground(name: str) -> None:
+    sc = scenarios.build(name, seed=2, telemetry=TelemetryConfig.exact())
+    sim = Simulator(sc)
+    tel = telemetry_at_frames(sc)
+    r_bc = sc.flight.mount.r_body_from_cam()
+    for k in (1, 150, sc.n_frames - 1):
+        g = telemetry_prior(sim.k, r_bc, tel[k - 1], tel[k]).ground_from_image
+        truth = np.linalg.inv(sim.ground_homography(sim.pose_at(sim.frame_time_s(k))))  # image -> ground
+        q = np.column_stack([GRID, np.ones(len(GRID))]) @ g.T
+        np.testing.assert_allclose(q[:, :2] / q[:, 2:], apply_homography(truth, GRID), atol=0.02)
+        # Pixels on the ground in front of the camera keep a positive third coordinate.
+        below = GRID[:, 1] >= 240
+        assert np.all(q[below, 2] > 0), k
+
+
+def test_the_prior_has_no_ground_without_a_position() -> None:
+    k = np.array([[554.0, 0, 320], [0, 554.0, 240], [0, 0, 1]])
+    from tracking.geometry import rotation_body_from_camera
+
+    r_bc = rotation_body_from_camera(0.0, np.radians(-60), 0.0)
+    a, b = TelemetryPose(0.01, -0.02, 0.3), TelemetryPose(0.03, 0.01, 0.45)
+    p = telemetry_prior(k, r_bc, a, b)
+    assert p.ground_from_image is None and p.confident
+    np.testing.assert_allclose(p.H, homography_prior(k, r_bc, a, b))
 
 
 def test_rotation_only_prior_is_exact_for_a_pure_rotation() -> None:

@@ -41,6 +41,7 @@ __all__ = [
     "rotation_body_from_camera",
     "intrinsic_matrix",
     "plane_to_image_homography",
+    "image_to_plane_homography",
     "plane_homography_between",
     "rotation_homography",
     "apply_homography",
@@ -217,6 +218,15 @@ def plane_to_image_homography(k: np.ndarray, pose: CameraPose, height_m: float =
     const = r_cam_from_ned @ (np.array([0.0, 0.0, -height_m]) - c)
     m = np.column_stack([r_cam_from_ned[:, 0], r_cam_from_ned[:, 1], const])
     return k @ m
+
+
+def image_to_plane_homography(k: np.ndarray, pose: CameraPose, height_m: float = 0.0) -> np.ndarray:
+    """Homography from image pixels to (north, east) metres on the plane ``down = -height_m``
+    (the inverse of :func:`plane_to_image_homography`). Scaled by a positive factor only, so
+    the third coordinate keeps its meaning: > 0 for pixels on the plane in front of the camera,
+    < 0 for pixels above its horizon (mapped through the line at infinity)."""
+    h = np.linalg.inv(plane_to_image_homography(k, pose, height_m))
+    return h / np.linalg.norm(h)
 
 
 def plane_homography_between(

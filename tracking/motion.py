@@ -79,14 +79,22 @@ class HomographyPrior:
     """Image-prev → image-cur homography predicted from telemetry.
 
     ``confident`` lets it veto and stand in for the vision estimate; otherwise it only seeds LK.
+    ``ground_from_image``, when telemetry has a position, maps this frame's pixels to (north,
+    east) metres on the ground (:func:`tracking.geometry.image_to_plane_homography`): a target
+    out of view is dead-reckoned there, where a car keeps a constant velocity, instead of in
+    the image, where perspective bends its path.
     """
 
     H: np.ndarray
     confident: bool = False
+    ground_from_image: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         if np.shape(self.H) != (3, 3) or not np.all(np.isfinite(self.H)):
             raise ValueError(f"HomographyPrior.H: expected a finite 3x3 array, got shape {np.shape(self.H)}")
+        g = self.ground_from_image
+        if g is not None and (np.shape(g) != (3, 3) or not np.all(np.isfinite(g))):
+            raise ValueError(f"HomographyPrior.ground_from_image: expected a finite 3x3 array, got shape {np.shape(g)}")
 
 
 def to_grey(image: np.ndarray) -> np.ndarray:

@@ -13,9 +13,16 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from tracking.geometry import CameraPose, plane_homography_between, rotation_homography, rotation_ned_from_body
+from tracking.geometry import (
+    CameraPose,
+    image_to_plane_homography,
+    plane_homography_between,
+    rotation_homography,
+    rotation_ned_from_body,
+)
+from tracking.motion import HomographyPrior
 
-__all__ = ["TelemetryPose", "camera_pose", "homography_prior", "interpolate_poses"]
+__all__ = ["TelemetryPose", "camera_pose", "homography_prior", "interpolate_poses", "telemetry_prior"]
 
 
 @dataclass(frozen=True, slots=True)
@@ -66,6 +73,14 @@ def homography_prior(k: np.ndarray, r_body_from_cam: np.ndarray, a: TelemetryPos
     if a.has_position and b.has_position:
         return plane_homography_between(k, pa, pb, 0.0)
     return rotation_homography(k, pa.r_ned_from_cam, pb.r_ned_from_cam)
+
+
+def telemetry_prior(k: np.ndarray, r_body_from_cam: np.ndarray, a: TelemetryPose, b: TelemetryPose,
+                    confident: bool = True) -> HomographyPrior:
+    """The prior the pipeline is given for frame b: :func:`homography_prior`, and frame b's
+    image-to-ground homography when b's position is known (for dead reckoning lost targets)."""
+    g = image_to_plane_homography(k, camera_pose(b, r_body_from_cam)) if b.has_position else None
+    return HomographyPrior(homography_prior(k, r_body_from_cam, a, b), confident=confident, ground_from_image=g)
 
 
 def interpolate_poses(
