@@ -31,7 +31,14 @@ import numpy as np
 
 from companion.camera import CameraConfig, CameraView, GimbalAttitude, camera_rotation, rotation_from_quaternion
 from companion.mavlink import AttitudeTelemetry, GimbalTelemetry, LinkState, LinkStateChange, PositionTelemetry, Telemetry
-from tracking.geometry import CameraPose, euler_from_rotation, ned_from_geodetic, plane_homography_between, rotation_homography
+from tracking.geometry import (
+    CameraPose,
+    euler_from_rotation,
+    image_to_plane_homography,
+    ned_from_geodetic,
+    plane_homography_between,
+    rotation_homography,
+)
 from tracking.motion import HomographyPrior
 from tracking.prior import TelemetryPose, homography_prior
 
@@ -455,7 +462,8 @@ def prior_between(a: StateAt, b: StateAt, cam: CameraConfig, confident: bool = T
     """The prior from two state answers. Pure.
 
     A fixed mount goes through :func:`tracking.prior.homography_prior`; with a gimbal the camera
-    rotation differs per frame, so the same plane homography is built from the two poses.
+    rotation differs per frame, so the same plane homography is built from the two poses. With
+    both positions the prior also maps frame b's pixels to the ground (``ground_from_image``).
     """
     for which, s in (("frame a", a), ("frame b", b)):
         if s.state is None:
@@ -464,15 +472,17 @@ def prior_between(a: StateAt, b: StateAt, cam: CameraConfig, confident: bool = T
     assert sa is not None and sb is not None
     both = sa.has_position and sb.has_position
     try:
+        ca, cb = sa.camera_pose(cam), sb.camera_pose(cam)
         if sa.gimbal is None and sb.gimbal is None:
             pa, pb = sa.telemetry_pose(), sb.telemetry_pose()
             if not both:
                 pa, pb = TelemetryPose(pa.roll_rad, pa.pitch_rad, pa.yaw_rad), TelemetryPose(pb.roll_rad, pb.pitch_rad, pb.yaw_rad)
             h = homography_prior(cam.k, cam.r_body_from_cam(), pa, pb)
         else:
-            ca, cb = sa.camera_pose(cam), sb.camera_pose(cam)
             h = plane_homography_between(cam.k, ca, cb) if both else rotation_homography(cam.k, ca.r_ned_from_cam, cb.r_ned_from_cam)
-        prior = HomographyPrior(np.asarray(h, dtype=float), confident=confident)
+        # Frame b's pixels on the ground: lost targets are dead-reckoned there (needs a position).
+        g = image_to_plane_homography(cam.k, cb) if both else None
+        prior = HomographyPrior(np.asarray(h, dtype=float), confident=confident, ground_from_image=g)
     except ValueError as e:  # camera at/below the plane, or a non-finite matrix
         return PriorStatus(None, Why.BAD_GEOMETRY, str(e))
     if both:

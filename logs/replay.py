@@ -42,7 +42,11 @@ def _prior(doc: dict | None):
     from tracking.motion import HomographyPrior
 
     p = (doc or {}).get("prior")
-    return None if p is None else HomographyPrior(np.array(p["H"], float).reshape(3, 3), confident=bool(p["confident"]))
+    if p is None:
+        return None
+    g = p.get("ground_from_image")  # absent in recordings made before it was recorded
+    return HomographyPrior(np.array(p["H"], float).reshape(3, 3), confident=bool(p["confident"]),
+                           ground_from_image=None if g is None else np.array(g, float).reshape(3, 3))
 
 
 class RecordedFlight:

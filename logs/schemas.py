@@ -90,7 +90,9 @@ JSON_SCHEMAS: dict[str, dict] = {
         "n_features": _INT, "n_inliers": _INT, "sigma_px": _NUM,
         "H": {"type": ["array", "null"], "items": _NUM, "description": "previous -> this image, row major"},
         "prior": {"type": ["object", "null"], "description": "the telemetry homography prior the pipeline was given",
-                  "properties": {"H": {"type": "array", "items": _NUM}, "confident": {"type": "boolean"}}},
+                  "properties": {"H": {"type": "array", "items": _NUM}, "confident": {"type": "boolean"},
+                                 "ground_from_image": {"type": ["array", "null"], "items": _NUM,
+                                                       "description": "this image -> ground (north, east m), row major"}}},
         "prior_why": {"type": "string"}},
         ("frame_index", "t_ns")),
     ATTITUDE: _obj("uav_companion.Attitude", {"rx_s": _NUM, "boot_ms": _INT, "t_local_s": {"type": ["number", "null"]},
@@ -207,9 +209,15 @@ def detections_doc(frame_index: int, t_ns: int, blobs, detections) -> dict:
     return {"frame_index": frame_index, "t_ns": t_ns, "blobs": _soa(blobs), "detections": _soa(detections)}
 
 
+def _prior_doc(prior) -> dict:
+    g = prior.ground_from_image
+    return {"H": np.asarray(prior.H, float).ravel().tolist(), "confident": bool(prior.confident),
+            "ground_from_image": None if g is None else np.asarray(g, float).ravel().tolist()}
+
+
 def motion_doc(frame_index: int, t_ns: int, motion, prior, prior_why: str = "") -> dict:
     doc: dict[str, Any] = {"frame_index": frame_index, "t_ns": t_ns, "prior_why": prior_why,
-                           "prior": None if prior is None else {"H": np.asarray(prior.H, float).ravel().tolist(), "confident": bool(prior.confident)}}
+                           "prior": None if prior is None else _prior_doc(prior)}
     if motion is not None:
         doc.update(ok=bool(motion.ok), status=str(getattr(motion.status, "value", motion.status)),
                    prior_used=str(getattr(motion.prior_used, "value", motion.prior_used)), n_features=int(motion.n_features),

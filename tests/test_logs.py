@@ -187,6 +187,10 @@ def test_real_time_flight_records_telemetry_mavlink_and_fixes(live_flight: Path)
     assert [(t, p["lat_deg"], p["lon_deg"]) for t, p in pos] == [(t, x.latitude, x.longitude) for t, x in fix]
     # the telemetry prior each frame was tracked with is recorded (replay needs it)
     assert sum(m["prior"] is not None for _, m in f.topic(S.MOTION)) >= len(f.topic(S.MOTION)) - 2
+    # with the frame's ground mapping, as the position telemetry gives it (lost targets are
+    # dead-reckoned on it, so replay needs it too)
+    grounds = [m["prior"]["ground_from_image"] for _, m in f.topic(S.MOTION) if m["prior"] is not None]
+    assert sum(g is not None and len(g) == 9 for g in grounds) >= len(grounds) - 2
     d = f.topic(S.DIAGNOSTICS)[-1][1]
     assert d["frames_processed"] == len(f.topic(S.TRACKS)) and d["recorder"]["dropped"] == {}
     assert d["link_state"] == "ok" and d["links"][0]["messages_in"] > 0

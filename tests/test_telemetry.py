@@ -149,19 +149,28 @@ def test_prior_from_the_buffer_matches_the_true_homography(name: str) -> None:
     buf = TelemetryBuffer(TelemetryBufferConfig(timeout_s=3600.0))
     _fill(buf, sc, sc.duration_s + 0.2)
     corners = np.array([[0, 0], [639, 0], [639, 479], [0, 479], [320, 240]], float)
-    worst = 0.0
+    worst = worst_ground_m = 0.0
     for k in range(1, sc.n_frames, 7):
         ta, tb = (k - 1) / sc.fps, k / sc.fps
         ps = buf.prior(T0_LOCAL_S + ta, T0_LOCAL_S + tb, cam, now_s=T0_LOCAL_S + tb + 0.05)
         assert ps.why is Why.OK, ps
         h_true = sim.true_frame_homography(k - 1, k)
         worst = max(worst, float(np.max(np.linalg.norm(apply_homography(ps.prior.H, corners) - apply_homography(h_true, corners), axis=1))))
+        # frame b's pixels on the ground, where lost targets are dead-reckoned (the lower half:
+        # an oblique view's top corners may lie beyond the horizon). The buffer's north and
+        # east count from its own origin, so offsets from the image centre's point are compared.
+        g_true = np.linalg.inv(sim.ground_homography(sim.pose_at(tb)))
+        low = corners[2:]
+        ours, true = (apply_homography(g, low) for g in (ps.prior.ground_from_image, g_true))
+        worst_ground_m = max(worst_ground_m, float(np.max(np.linalg.norm((ours - ours[-1]) - (true - true[-1]), axis=1))))
     assert worst < 1.0, worst
+    assert worst_ground_m < 0.05, worst_ground_m
     # Without position the same buffer gives the rotation-only prior, and it is labelled so.
     a = buf.state_at(T0_LOCAL_S + 1.0, now_s=T0_LOCAL_S + 1.1)
     b = buf.state_at(T0_LOCAL_S + 1.04, now_s=T0_LOCAL_S + 1.1)
     strip = lambda s: type(s)(type(s.state)(s.state.t_local_s, s.state.roll_rad, s.state.pitch_rad, s.state.yaw_rad, s.state.boot_ms), s.why)
-    assert prior_between(strip(a), strip(b), cam).why is Why.ROTATION_ONLY
+    rot = prior_between(strip(a), strip(b), cam)
+    assert rot.why is Why.ROTATION_ONLY and rot.prior.ground_from_image is None
 
 
 def test_config_validation_names_the_field() -> None:
@@ -191,5 +200,7 @@ def test_a_reporting_gimbal_points_the_camera_and_going_silent_stops_the_prior()
     assert b.why is Why.OK and gimballed.state_at(T0_LOCAL_S + 1.0, now).state.gimbal is not None
     corners = np.array([[0, 0], [639, 0], [639, 479], [0, 479]], float)
     assert np.abs(apply_homography(a.prior.H, corners) - apply_homography(b.prior.H, corners)).max() < 1e-3
+    ground_a, ground_b = (apply_homography(p.prior.ground_from_image, corners) for p in (a, b))
+    assert np.abs(ground_a - ground_b).max() < 1e-3  # metres
     late = gimballed.prior(T0_LOCAL_S + 1.0, T0_LOCAL_S + 1.04, cam, now_s=now + 1.5)
     assert late.prior is None and late.why is Why.STALE and "gimbal" in late.detail
