@@ -143,8 +143,7 @@ def run_sim(name: str, seed: int = 0, n_frames: int | None = None) -> PnCounts:
     from sitl.render import Simulator
     from sitl.scenarios import build
     from sitl.telemetry import telemetry_at_frames
-    from tracking.motion import HomographyPrior
-    from tracking.prior import homography_prior
+    from tracking.prior import telemetry_prior
     from tracking.types import Frame
 
     sc = build(name, seed=seed, n_frames=n_frames)
@@ -153,7 +152,7 @@ def run_sim(name: str, seed: int = 0, n_frames: int | None = None) -> PnCounts:
     pipe, counts = Pipeline(), PnCounts()
     for k in range(sc.n_frames):
         f = sim.render(k)
-        prior = HomographyPrior(homography_prior(sim.k, r_bc, tel[k - 1], tel[k]), confident=True) if k else None
+        prior = telemetry_prior(sim.k, r_bc, tel[k - 1], tel[k]) if k else None
         res = pipe.step(Frame(k, f.t_ns, f.image_bgr), prior)
         t = f.truth
         keep = t.in_view & (t.visibility > 0)

@@ -36,8 +36,7 @@ def _frames(name: str, n: int | None):
     from sitl.render import Simulator
     from sitl.scenarios import build
     from sitl.telemetry import telemetry_at_frames
-    from tracking.motion import HomographyPrior
-    from tracking.prior import homography_prior
+    from tracking.prior import telemetry_prior
 
     sc = build(name, n_frames=n)
     sim = Simulator(sc)
@@ -46,7 +45,7 @@ def _frames(name: str, n: int | None):
     out = []
     for k in range(sc.n_frames):
         f = sim.render(k)
-        prior = HomographyPrior(homography_prior(sim.k, r_bc, tel[k - 1], tel[k]), confident=True) if k else None
+        prior = telemetry_prior(sim.k, r_bc, tel[k - 1], tel[k]) if k else None
         out.append((f, prior))
         if (k + 1) % 100 == 0:
             print(f"bench.record: rendered {k + 1}/{sc.n_frames} frames of {name}", file=sys.stderr)

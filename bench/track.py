@@ -59,8 +59,9 @@ class SimClip:
 
     ``frames_path`` is an ``.npy`` of shape (n, h, w, 3) uint8 (``bench._peer_worker`` reads it
     as ``{"kind": "npy"}``); ``priors[k]`` is the telemetry homography from frame k-1 to k
-    (NaN for frame 0); ``gt`` rows are frame, vehicle id, x, y, w, h, visibility of every
-    vehicle in view with visibility > 0.
+    (NaN for frame 0) and ``grounds[k]`` frame k's image-to-ground homography from the same
+    telemetry; ``gt`` rows are frame, vehicle id, x, y, w, h, visibility of every vehicle in
+    view with visibility > 0.
     """
 
     scenario: Scenario
@@ -68,6 +69,7 @@ class SimClip:
     t_ns: np.ndarray
     priors: np.ndarray
     gt: np.ndarray
+    grounds: np.ndarray
 
 
 class _Recorder:
@@ -110,7 +112,7 @@ def render_scenario(scenario: Scenario, out_dir: Path, label: str = "bench rende
     telemetry priors (the same noisy telemetry ``sitl.export`` writes to the tlog)."""
     from sitl.render import Simulator
     from sitl.telemetry import telemetry_at_frames
-    from tracking.prior import homography_prior
+    from tracking.prior import telemetry_prior
 
     sc = scenario
     sim = Simulator(sc)
@@ -119,6 +121,7 @@ def render_scenario(scenario: Scenario, out_dir: Path, label: str = "bench rende
     path = Path(out_dir) / "frames.npy"
     frames = np.lib.format.open_memmap(path, mode="w+", dtype=np.uint8, shape=(sc.n_frames, sc.height_px, sc.width_px, 3))
     priors = np.full((sc.n_frames, 3, 3), np.nan)
+    grounds = np.full((sc.n_frames, 3, 3), np.nan)
     t_ns = np.zeros(sc.n_frames, dtype=np.int64)
     gt = []
     for k in range(sc.n_frames):
@@ -126,7 +129,8 @@ def render_scenario(scenario: Scenario, out_dir: Path, label: str = "bench rende
         frames[k] = f.image_bgr
         t_ns[k] = f.t_ns
         if k:
-            priors[k] = homography_prior(sim.k, r_bc, tel[k - 1], tel[k])
+            p = telemetry_prior(sim.k, r_bc, tel[k - 1], tel[k])
+            priors[k], grounds[k] = p.H, p.ground_from_image
         t = f.truth
         for vid, box, vis, iv in zip(t.ids, t.xywh_px, t.visibility, t.in_view):
             if iv and vis > 0:
@@ -134,7 +138,7 @@ def render_scenario(scenario: Scenario, out_dir: Path, label: str = "bench rende
         _progress(f"{label} {sc.name}", k, sc.n_frames)
     frames.flush()
     del frames
-    return SimClip(sc, path, t_ns, priors, np.array(gt, float).reshape(-1, 7))
+    return SimClip(sc, path, t_ns, priors, np.array(gt, float).reshape(-1, 7), grounds)
 
 
 def run_clip(clip: SimClip, config: PipelineConfig | None = None, use_prior: bool = True,
@@ -148,7 +152,8 @@ def run_clip(clip: SimClip, config: PipelineConfig | None = None, use_prior: boo
     rec = _Recorder()
     n = len(frames)
     for k in range(n):
-        prior = HomographyPrior(clip.priors[k], confident=True) if k and use_prior else None
+        g = clip.grounds[k] if np.all(np.isfinite(clip.grounds[k])) else None
+        prior = HomographyPrior(clip.priors[k], confident=True, ground_from_image=g) if k and use_prior else None
         rec.step(pipe, Frame(k, int(clip.t_ns[k]), np.ascontiguousarray(frames[k])), prior)
         _progress(f"{label} {clip.scenario.name}", k, n)
     return rec.output(n)

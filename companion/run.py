@@ -55,9 +55,8 @@ def run_sim_demo(uri: str, max_frames: int | None = None, out=sys.stdout) -> int
     from sitl.scenarios import build
     from sitl.telemetry import telemetry_at_frames
     from tracking.geometry import iou_matrix
-    from tracking.motion import HomographyPrior
     from tracking.pipeline import Pipeline
-    from tracking.prior import homography_prior
+    from tracking.prior import telemetry_prior
     from tracking.tracker import published
     from tracking.types import Frame
 
@@ -75,7 +74,7 @@ def run_sim_demo(uri: str, max_frames: int | None = None, out=sys.stdout) -> int
     ms = []
     for k in range(n):
         f = sim.render(k)
-        prior = HomographyPrior(homography_prior(sim.k, r_bc, tel[k - 1], tel[k]), confident=True) if k else None
+        prior = telemetry_prior(sim.k, r_bc, tel[k - 1], tel[k]) if k else None
         res = pipeline.step(Frame(k, f.t_ns, f.image_bgr), prior)
         ms.append(res.timings_ms["total"])
         n_ok += bool(res.motion is not None and res.motion.ok)

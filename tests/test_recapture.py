@@ -11,6 +11,15 @@ import pytest
 
 from tracking.evaluation import recapture_events
 from tracking.learning.config import ReacquireConfig
+from tracking.geometry import (
+    CameraPose,
+    apply_homography,
+    image_to_plane_homography,
+    intrinsic_matrix,
+    plane_homography_between,
+    plane_to_image_homography,
+    rotation_body_from_camera,
+)
 from tracking.learning.pool import LostTarget
 from tracking.track_config import TrackerConfig
 from tracking.association import TrackAction
@@ -225,6 +234,49 @@ def test_a_lost_target_carried_far_off_the_image_keeps_a_cars_size_and_past_the_
     assert lt.beyond_horizon
     assert not lt.reachable(lt.xywh_px.copy(), cfg)  # not even where it was carried to
     assert not any(lt.reachable(np.array([x, y, 20, 20.0]), cfg) for x in (0, 300, 620) for y in (0, 240, 460))
+
+
+def _tilting_up(t_s: float) -> CameraPose:
+    """60 m above the origin looking north, the gimbal 50 deg down until 3 s, then tilting up
+    to 35 deg down over 4 s (following a convoy that drove away)."""
+    tilt_deg = -50.0 + 15.0 * min(max(t_s - 3.0, 0.0), 4.0) / 4.0
+    return CameraPose.from_attitude(0.0, 0.0, 0.0, np.array([0.0, 0.0, -60.0]),
+                                    rotation_body_from_camera(0.0, np.radians(tilt_deg), 0.0))
+
+
+@pytest.mark.parametrize("on_the_ground", [True, False])
+def test_a_car_lost_through_the_top_is_dead_reckoned_on_the_ground_to_where_it_comes_back(on_the_ground: bool) -> None:
+    # A car drives north at 13 m/s out through the top of an oblique view; the camera then
+    # tilts up and the car comes back in. Its image speed at loss is not kept: by the top of
+    # the tilted view it has halved, and carried on in the image the car is looked for 2.5
+    # box lengths behind where it is (past claim_near_boxes). On the ground it is where it is.
+    k = intrinsic_matrix(640, 480, 60.0)
+    dt_s = 0.04
+    car_ne_m = lambda t_s: np.array([90.0 + 13.0 * t_s, -3.0])
+    seen = lambda t_s: apply_homography(plane_to_image_homography(k, _tilting_up(t_s)), car_ne_m(t_s)[None])[0]
+    t_s = 0.0
+    while seen(t_s)[1] > 4.0:  # its centre reaches the top edge: lost there, 2.16 s in
+        t_s += dt_s
+    t_lost_s = t_s
+    c = seen(t_s)
+    lt = LostTarget(model=None, lost_t_ns=0, xywh_px=np.array([c[0] - 5, c[1] - 3, 10, 6]),
+                    velocity_px_s=(seen(t_s + dt_s) - c) / dt_s)
+    if on_the_ground:
+        lt.put_on_ground(image_to_plane_homography(k, _tilting_up(t_s)), (640, 480))
+        np.testing.assert_allclose(lt.ground_ne_m, car_ne_m(t_s), atol=0.05)
+        np.testing.assert_allclose(lt.ground_velocity_ne_m_s, [13.0, 0.0], atol=0.3)
+    for _ in range(100):  # 4 s unseen
+        h = plane_homography_between(k, _tilting_up(t_s), _tilting_up(t_s + dt_s))
+        t_s += dt_s
+        lt.carry(h, dt_s, (640, 480), image_to_plane_homography(k, _tilting_up(t_s)))
+    assert seen(t_s)[1] > 40  # back in view
+    predicted = lt.xywh_px[:2] + lt.xywh_px[2:] / 2 + lt.moved_px
+    off_boxes = np.linalg.norm(predicted - seen(t_s)) / 10.0
+    if on_the_ground:
+        assert off_boxes < 0.2, (predicted, seen(t_s))
+    else:  # no ground position: the image-space velocity, as without telemetry
+        assert off_boxes > ReacquireConfig().claim_near_boxes, (predicted, seen(t_s))
+    assert t_s - t_lost_s == pytest.approx(4.0)
 
 
 def test_a_track_living_on_searches_between_rare_detections_is_dropped_not_lost() -> None:

@@ -149,7 +149,7 @@ class Pipeline:
         if pool is None:
             tracks = self._tracker.update(detections, h, dt_s, size)
         else:
-            pool.begin_frame(h, dt_s)
+            pool.begin_frame(h, dt_s, None if prior is None else prior.ground_from_image)
             tracks = self._tracker.update(detections, h, dt_s, size, search=pool.search(grey, self._prev_grey),
                                           claim=pool.claim(grey))
         t3 = self._clock()

@@ -38,6 +38,8 @@ def test_defaults_are_valid_and_frozen():
     (ReacquireConfig, "claim_max_area_ratio", 0.5, "a number >= 1"),
     (ReacquireConfig, "claim_max_heading_deg", 200.0, "in [0, 180]"),
     (ReacquireConfig, "claim_heading_min_speed_px", float("nan"), "a finite number >= 0"),
+    (ReacquireConfig, "ground_reckoning_edge_px", -1.0, "None or a finite number >= 0"),
+    (ReacquireConfig, "ground_reckoning_edge_px", float("inf"), "None or a finite number >= 0"),
 ])
 def test_errors_name_field_value_and_range(cls, field, value, allowed):
     with pytest.raises(ValueError) as e:

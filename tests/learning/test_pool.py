@@ -416,3 +416,34 @@ def test_a_target_lost_again_soon_after_its_return_keeps_the_velocity_it_was_los
     gone = life(pool, (60, 100), 0, 6, None)
     pool.update(bg, (), (gone,), 6 * 40_000_000)
     np.testing.assert_allclose(pool.lost[1].velocity_px_s, (109.0, 37.0))
+
+
+def test_a_target_that_left_the_view_is_put_on_the_ground_one_lost_inside_it_is_not() -> None:
+    """Dead reckoning on the ground (``LostTarget.carry``) is for targets that left the view:
+    one lost inside the image, hidden or undetected, stays carried in the image."""
+    rng = np.random.default_rng(5)
+    bg = ground(rng)
+    the_car = car(rng)
+    g = np.array([[0.0, -0.1, 30.0], [0.1, 0.0, -5.0], [0.0, 0.0, 1.0]])  # 10 cm/px, north up the image
+    travel = (-50.0, 0.0)  # px/s, towards the left edge: 5 m/s west
+
+    def lost_at(xy: tuple[int, int], config: LearningConfig, ground_from_image) -> ModelPool:
+        pool = ModelPool(config)
+        for k in range(6):
+            b = tuple(float(v) for v in box(the_car, xy))
+            t = Track(1, TrackState.CONFIRMED, b, travel, 1.0, 10, 10, 0, 0.0, TrackAction.CORRECT, False, b, travel)
+            pool.begin_frame(np.eye(3), 0.04, ground_from_image)
+            pool.update(paste(bg, (the_car, xy)), (t,), (), k * 40_000_000)
+        pool.begin_frame(np.eye(3), 0.04, ground_from_image)
+        pool.update(bg, (), (t,), 6 * 40_000_000)
+        return pool
+
+    at_edge, inside = (1, 100), (150, 100)
+    lt = lost_at(at_edge, LearningConfig(), g).lost[1]
+    centre = np.add(at_edge, (15.0, 9.0))
+    np.testing.assert_allclose(lt.ground_ne_m, [30.0 - 0.1 * centre[1], -5.0 + 0.1 * centre[0]])
+    np.testing.assert_allclose(lt.ground_velocity_ne_m_s, [0.0, -5.0])
+    for pool in (lost_at(inside, LearningConfig(), g),  # lost inside the image
+                 lost_at(at_edge, LearningConfig(), None),  # no position in the telemetry
+                 lost_at(at_edge, LearningConfig(reacquire=ReacquireConfig(ground_reckoning_edge_px=None)), g)):
+        assert pool.lost[1].ground_ne_m is None and pool.lost[1].ground_velocity_ne_m_s is None

@@ -391,6 +391,17 @@ class ReacquireConfig:
     # smaller keeps look-alikes elsewhere in the image from being claimed.
     reach_base_boxes: float = 2.0
     max_speed_boxes_s: float = 3.0
+    # A target lost within this many px of the image's edge (it left the view) is dead-reckoned
+    # on the ground when the prior carries the image-to-ground homography (telemetry with a
+    # position), not in the image (LostTarget.carry). None: never. Not for one lost inside the
+    # image (hidden, or no longer detected): there the two agree within a few px and the
+    # image's chain of homographies is what the rest of the tracker uses. Full system,
+    # bench.track's 44 clips (out-of-view and orbit 0-3, busy 0-7, occlusion 0-15, pan-convoy
+    # 0-11): pan-convoy look-alike switches 13 -> 8 (car 1 back after 4-5 s out of view keeps
+    # its ID on 4 more seeds), all ID switches 462 -> 457, IDF1 summed 27.351 -> 27.429, MOTA
+    # 22.248 -> 22.258; only pan-convoy and out-of-view 0 change. For losses inside the image
+    # too: MOTA 22.159 (occlusion seeds 8 and 15 lost 0.03 and 0.07 on nearer-lost-target ties).
+    ground_reckoning_edge_px: float | None = 2.0
 
     def apart(self, near_boxes: float, far_boxes: float) -> bool:
         """Does position tell two lost targets apart: is the farther ``claim_distinct_ratio``
@@ -424,6 +435,8 @@ class ReacquireConfig:
         _require(self, "scan_defer_to_nearer", isinstance(self.scan_defer_to_nearer, bool), "a bool")
         for n in ("reach_base_boxes", "max_speed_boxes_s"):
             _require(self, n, isinstance(getattr(self, n), numbers.Real) and getattr(self, n) >= 0, "a number >= 0 (inf: anywhere)")
+        e = self.ground_reckoning_edge_px
+        _require(self, "ground_reckoning_edge_px", e is None or (_finite(e) and e >= 0), "None or a finite number >= 0")
 
 
 @dataclass(frozen=True, slots=True)

@@ -31,6 +31,9 @@ middle of the image. Its size follows the ground's stretch at the nearest image 
 outside, an estimated homography's is meaningless), and one carried past the homography's
 horizon is nowhere any more. A lost target is carried on at the track's travel velocity; one
 lost again before its restored track had one keeps the velocity it was lost with the first time.
+One that left the view drives on, at that velocity, on the ground when the telemetry maps the
+image to it (``HomographyPrior.ground_from_image``), so it is looked for where perspective
+brings it back, not where the image velocity it had at the edge would.
 
 Nothing learns from a search result, a coasting track or a lost target (no learning while a
 target is unseen). Each target's random generator is seeded from (config seed, track id).
@@ -70,13 +73,25 @@ class LostTarget:
     moved_px: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(2))  # velocity x time
     # Carried past the homography's horizon (the line it sends to infinity): where it is, is lost.
     beyond_horizon: bool = False
+    # Where it was lost on the ground (north, east m) and its ground velocity (m/s), when the
+    # telemetry gave the image-to-ground homography then: see ``carry``.
+    ground_ne_m: np.ndarray | None = None
+    ground_velocity_ne_m_s: np.ndarray | None = None
 
-    def carry(self, h: np.ndarray | None, dt_s: float, image_wh_px: tuple[int, int] | None = None) -> None:
+    def carry(self, h: np.ndarray | None, dt_s: float, image_wh_px: tuple[int, int] | None = None,
+              ground_from_image: np.ndarray | None = None) -> None:
         """Into the next frame: the centre by ``h``; size, velocity and travel by ``h``'s
         derivative at the image point nearest the centre (given ``image_wh_px``). Far outside
         the image a frame-to-frame estimate says nothing of how the ground stretches: there its
         derivative, compounded frame after frame, blew a lost car's 12 px box up to 1660 px
-        (truck4: off the bottom for 10 s), within reach of every detection."""
+        (truck4: off the bottom for 10 s), within reach of every detection.
+
+        With the ground's position and velocity and this frame's ``ground_from_image``, the
+        travel is dead-reckoned on the ground instead: the image offset between where the loss
+        point and where the car driving on from it project now. In the image a car's speed is
+        not constant: driving into an oblique view it halves by the top, and carried at its
+        speed at loss the lost car of pan-convoy was looked for 3-4.5 box lengths past where it
+        came back."""
         self.unseen_s += dt_s
         if h is not None and not self.beyond_horizon:
             c = self.xywh_px[:2] + self.xywh_px[2:] / 2
@@ -90,6 +105,25 @@ class LostTarget:
             self.xywh_px, self.velocity_px_s = np.concatenate([q - wh / 2, wh]), j @ self.velocity_px_s
             self.moved_px = j @ self.moved_px
         self.moved_px = self.moved_px + self.velocity_px_s * dt_s
+        if ground_from_image is not None and self.ground_ne_m is not None and not self.beyond_horizon:
+            ends = np.array([self.ground_ne_m, self.ground_ne_m + self.ground_velocity_ne_m_s * self.unseen_s])
+            q = np.column_stack([ends, np.ones(2)]) @ np.linalg.inv(ground_from_image).T
+            if np.all(q[:, 2] > 0):  # both in front of the camera (a positive scale: see the prior)
+                xy = q[:, :2] / q[:, 2:]
+                self.moved_px = xy[1] - xy[0]
+
+    def put_on_ground(self, ground_from_image: np.ndarray, image_wh_px: tuple[int, int]) -> None:
+        """Set where it was lost on the ground, and its velocity there: the image velocity by
+        the derivative at the image point nearest its centre (inside the image, where the
+        telemetry's mapping is trusted). Left unset where the centre maps beyond the horizon."""
+        c = self.xywh_px[:2] + self.xywh_px[2:] / 2
+        q = ground_from_image @ np.array([c[0], c[1], 1.0])
+        if not q[2] > 0:
+            return
+        at = np.clip(c, 0.0, np.asarray(image_wh_px, float) - 1.0)
+        v = homography_jacobian(ground_from_image, at) @ self.velocity_px_s
+        if np.all(np.isfinite(v)):
+            self.ground_ne_m, self.ground_velocity_ne_m_s = q[:2] / q[2], v
 
     def distance_boxes(self, box_xywh_px: np.ndarray) -> float:
         """Centre distance of ``box_xywh_px`` from where the target would be had it kept its
@@ -128,6 +162,12 @@ class LostTarget:
         return bool(dist <= config.reach_base_boxes + config.max_speed_boxes_s * self.unseen_s)
 
 
+def _at_edge(xywh_px: np.ndarray, image_wh_px: tuple[int, int], margin_px: float) -> bool:
+    """Does the box reach within ``margin_px`` of the image's edge (or beyond it)?"""
+    x, y, w, h = (float(v) for v in xywh_px)
+    return x < margin_px or y < margin_px or x + w > image_wh_px[0] - margin_px or y + h > image_wh_px[1] - margin_px
+
+
 def _on_live(live_xywh_px: np.ndarray, box_xywh_px: np.ndarray, bar: float) -> bool:
     """Does the box overlap one of the live tracks' boxes by IoU >= ``bar``?"""
     return bool(len(live_xywh_px)) and float(iou_with(live_xywh_px, box_xywh_px).max()) >= bar
@@ -144,6 +184,7 @@ class ModelPool:
         self._frame = 0  # update() calls, the clock of ``_learnt_at``
         self._dt_s = 0.0  # this frame's time step (begin_frame): detections' flows are per frame
         self._h: np.ndarray | None = None  # last frame -> this frame's homography (begin_frame)
+        self._ground: np.ndarray | None = None  # this frame's image -> ground homography (begin_frame)
         # IDs whose model's last box is not where the target was seen last frame (moved by
         # detections without a lesson: resized, split; or a search found nothing): median flow
         # from there must pass the Parzen gate and not move with the ground (``search.locate``).
@@ -157,16 +198,20 @@ class ModelPool:
         # their lost state, still carried, whose velocity they keep if lost again.
         self._heritage: dict[int, LostTarget] = {}
 
-    def begin_frame(self, h_prev_to_cur: np.ndarray | None, dt_s: float) -> None:
+    def begin_frame(self, h_prev_to_cur: np.ndarray | None, dt_s: float,
+                    ground_from_image: np.ndarray | None = None) -> None:
         """Call before the frame's tracker update: carries the lost targets' last boxes into
-        this frame; ``revived`` then collects this frame's restorations."""
+        this frame (those that left the view dead-reckoned on the ground given the telemetry's
+        ``ground_from_image``, see :meth:`LostTarget.carry`); ``revived`` then collects this
+        frame's restorations."""
         self.revived = []
         self._dt_s = float(dt_s)
         self._h = h_prev_to_cur
+        self._ground = ground_from_image
         # Each once: a scan's restoration is both on probation and a heritage.
         for lt in {id(lt): lt for lt in (*self.lost.values(), *self._probation.values(),
                                          *self._heritage.values())}.values():
-            lt.carry(h_prev_to_cur, dt_s, lt.model.image_wh_px)
+            lt.carry(h_prev_to_cur, dt_s, lt.model.image_wh_px, self._ground)
 
     def _rng(self, track_id: int) -> np.random.Generator:
         return np.random.default_rng([self.config.seed, int(track_id)])
@@ -259,7 +304,14 @@ class ModelPool:
                 # view for 7 frames: (109, 37) px/s against its (66, 9) and the truth's (70, 5)).
                 v = (t.travel_velocity_px_s if t.travel_velocity_px_s is not None
                      else heritage.velocity_px_s if heritage is not None else t.velocity_px_s)
-                self.lost[t.id] = LostTarget(model, int(t_ns), np.asarray(t.xywh_px, float), np.asarray(v, float))
+                lt = LostTarget(model, int(t_ns), np.asarray(t.xywh_px, float), np.asarray(v, float))
+                edge_px = self.config.reacquire.ground_reckoning_edge_px
+                if self._ground is not None and edge_px is not None and _at_edge(lt.xywh_px, model.image_wh_px, edge_px):
+                    lt.put_on_ground(self._ground, model.image_wh_px)
+                    if (t.travel_velocity_px_s is None and heritage is not None
+                            and heritage.ground_velocity_ne_m_s is not None and lt.ground_ne_m is not None):
+                        lt.ground_velocity_ne_m_s = heritage.ground_velocity_ne_m_s  # the one it was lost with
+                self.lost[t.id] = lt
         rc = self.config.reacquire
         for tid in [tid for tid, lt in self.lost.items() if (t_ns - lt.lost_t_ns) * 1e-9 > rc.lost_timeout_s]:
             del self.lost[tid]
