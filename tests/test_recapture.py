@@ -247,9 +247,9 @@ def _tilting_up(t_s: float) -> CameraPose:
 @pytest.mark.parametrize("on_the_ground", [True, False])
 def test_a_car_lost_through_the_top_is_dead_reckoned_on_the_ground_to_where_it_comes_back(on_the_ground: bool) -> None:
     # A car drives north at 13 m/s out through the top of an oblique view; the camera then
-    # tilts up and the car comes back in. Its image speed at loss is not kept: by the top of
-    # the tilted view it has halved, and carried on in the image the car is looked for 2.5
-    # box lengths behind where it is (past claim_near_boxes). On the ground it is where it is.
+    # tilts up and the car comes back in. In an oblique view a car's image speed changes with
+    # its distance, so carried on at its image velocity at loss it is looked for 2.4 box
+    # lengths from where it is (past claim_near_boxes). On the ground it is where it is.
     k = intrinsic_matrix(640, 480, 60.0)
     dt_s = 0.04
     car_ne_m = lambda t_s: np.array([90.0 + 13.0 * t_s, -3.0])
@@ -268,7 +268,7 @@ def test_a_car_lost_through_the_top_is_dead_reckoned_on_the_ground_to_where_it_c
     for _ in range(100):  # 4 s unseen
         h = plane_homography_between(k, _tilting_up(t_s), _tilting_up(t_s + dt_s))
         t_s += dt_s
-        lt.carry(h, dt_s, (640, 480), image_to_plane_homography(k, _tilting_up(t_s)))
+        lt.carry(h, dt_s, (640, 480), plane_to_image_homography(k, _tilting_up(t_s)))
     assert seen(t_s)[1] > 40  # back in view
     predicted = lt.xywh_px[:2] + lt.xywh_px[2:] / 2 + lt.moved_px
     off_boxes = np.linalg.norm(predicted - seen(t_s)) / 10.0

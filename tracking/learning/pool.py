@@ -79,14 +79,15 @@ class LostTarget:
     ground_velocity_ne_m_s: np.ndarray | None = None
 
     def carry(self, h: np.ndarray | None, dt_s: float, image_wh_px: tuple[int, int] | None = None,
-              ground_from_image: np.ndarray | None = None) -> None:
+              image_from_ground: np.ndarray | None = None) -> None:
         """Into the next frame: the centre by ``h``; size, velocity and travel by ``h``'s
         derivative at the image point nearest the centre (given ``image_wh_px``). Far outside
         the image a frame-to-frame estimate says nothing of how the ground stretches: there its
         derivative, compounded frame after frame, blew a lost car's 12 px box up to 1660 px
         (truck4: off the bottom for 10 s), within reach of every detection.
 
-        With the ground's position and velocity and this frame's ``ground_from_image``, the
+        With the ground's position and velocity and this frame's ``image_from_ground`` (the
+        inverse of the prior's ``ground_from_image``, so a positive scale of it), the
         travel is dead-reckoned on the ground instead: the image offset between where the loss
         point and where the car driving on from it project now. In the image a car's speed is
         not constant: driving into an oblique view it halves by the top, and carried at its
@@ -105,10 +106,10 @@ class LostTarget:
             self.xywh_px, self.velocity_px_s = np.concatenate([q - wh / 2, wh]), j @ self.velocity_px_s
             self.moved_px = j @ self.moved_px
         self.moved_px = self.moved_px + self.velocity_px_s * dt_s
-        if ground_from_image is not None and self.ground_ne_m is not None and not self.beyond_horizon:
+        if image_from_ground is not None and self.ground_ne_m is not None and not self.beyond_horizon:
             ends = np.array([self.ground_ne_m, self.ground_ne_m + self.ground_velocity_ne_m_s * self.unseen_s])
-            q = np.column_stack([ends, np.ones(2)]) @ np.linalg.inv(ground_from_image).T
-            if np.all(q[:, 2] > 0):  # both in front of the camera (a positive scale: see the prior)
+            q = np.column_stack([ends, np.ones(2)]) @ image_from_ground.T
+            if np.all(q[:, 2] > 0):  # both in front of the camera
                 xy = q[:, :2] / q[:, 2:]
                 self.moved_px = xy[1] - xy[0]
 
@@ -208,10 +209,11 @@ class ModelPool:
         self._dt_s = float(dt_s)
         self._h = h_prev_to_cur
         self._ground = ground_from_image
+        image_from_ground = None if ground_from_image is None else np.linalg.inv(ground_from_image)
         # Each once: a scan's restoration is both on probation and a heritage.
         for lt in {id(lt): lt for lt in (*self.lost.values(), *self._probation.values(),
                                          *self._heritage.values())}.values():
-            lt.carry(h_prev_to_cur, dt_s, lt.model.image_wh_px, self._ground)
+            lt.carry(h_prev_to_cur, dt_s, lt.model.image_wh_px, image_from_ground)
 
     def _rng(self, track_id: int) -> np.random.Generator:
         return np.random.default_rng([self.config.seed, int(track_id)])
