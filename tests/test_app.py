@@ -369,7 +369,8 @@ def test_a_refused_autopilot_link_is_named_on_the_status_line_and_in_the_summary
     th = threading.Thread(target=lambda: codes.append(app.run()), daemon=True)
     th.start()
     try:
-        assert _wait_until(lambda: "Connection refused" in app.stats().link_trouble, 5.0), app.stats()
+        # Opening builds the simulated world first (about 2 s here, over 5 s on a loaded CI host).
+        assert _wait_until(lambda: "Connection refused" in app.stats().link_trouble, 20.0), app.stats()
         assert _wait_until(lambda: "Connection refused" in out.getvalue(), 3.0), out.getvalue()
     finally:
         app.stop()
