@@ -32,6 +32,7 @@ __all__ = [
     "iou_matrix",
     "overlap_ratios",
     "clip_xyxy",
+    "inside_image",
     "shift_to_contain",
     "rot_x",
     "rot_y",
@@ -124,6 +125,12 @@ def shift_to_contain(box_xywh: np.ndarray, part_xywh: np.ndarray) -> np.ndarray:
     lo_gap, hi_gap = p[:2] - b[:2], (p[:2] + p[2:]) - (b[:2] + b[2:])
     shift = np.clip(0.0, np.minimum(lo_gap, hi_gap), np.maximum(lo_gap, hi_gap))
     return np.concatenate([b[:2] + shift, b[2:]])
+
+
+def inside_image(xywh_px: np.ndarray, image_wh_px: tuple[int, int], margin_px: float) -> bool:
+    """Is the whole box more than ``margin_px`` inside the image's border?"""
+    x, y, w, h = (float(v) for v in np.asarray(xywh_px, float).reshape(4))
+    return x > margin_px and y > margin_px and x + w < image_wh_px[0] - margin_px and y + h < image_wh_px[1] - margin_px
 
 
 def clip_xyxy(xyxy: np.ndarray, width: int, height: int) -> np.ndarray:

@@ -23,7 +23,7 @@ from typing import Callable, Iterator
 import numpy as np
 
 from tracking.association import TrackAction, associate
-from tracking.geometry import apply_homography, intersection_area, iou_matrix, moves_against, shift_to_contain
+from tracking.geometry import apply_homography, inside_image, intersection_area, iou_matrix, moves_against, shift_to_contain
 from tracking.kalman import BoxFilter
 from tracking.track_config import TrackerConfig
 from tracking.types import Detections
@@ -151,12 +151,6 @@ class _Entry:
                      tuple(float(v) for v in self.filt.velocity_px_s), sum(self.recent) / window,
                      self.age, self.hits, self.misses, self.coast_s, self.action, self.searched, self.measured,
                      travel, self.probation, self.unseen)
-
-
-def _inside(xywh_px: np.ndarray, image_size: tuple[int, int]) -> bool:
-    """The whole box is in the image (not clipped by its border)."""
-    x, y, w, h = (float(v) for v in xywh_px)
-    return x > 0.5 and y > 0.5 and x + w < image_size[0] - 0.5 and y + h < image_size[1] - 0.5
 
 
 def _outside(xywh_px: np.ndarray, image_size: tuple[int, int], margin_px: float) -> bool:
@@ -405,7 +399,7 @@ class Tracker:
             e.recent = (e.recent + (measured,))[-win:]
             outside = _outside(e.filt.xywh_px, image_size, cfg.exit_margin_px)
             detected = measured and not e.searched  # a motion detection, not a cascade search
-            if detected and e.hits > cfg.confirm_hits and _inside(box, image_size):
+            if detected and e.hits > cfg.confirm_hits and inside_image(box, image_size, 0.5):
                 # The plain mean of the first samples, then exponential: no one sample dominates.
                 e.travel_n += 1
                 v = e.filt.velocity_px_s

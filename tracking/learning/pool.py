@@ -47,7 +47,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from tracking.learning.cascade import LearnReport, TargetModel
-from tracking.geometry import apply_homography, moves_against
+from tracking.geometry import apply_homography, inside_image, moves_against
 from tracking.kalman import homography_jacobian
 from tracking.learning.config import LearningConfig, ReacquireConfig
 from tracking.learning.experts import iou_with, should_learn
@@ -161,12 +161,6 @@ class LostTarget:
         d = (b[:2] + b[2:] / 2) - c
         dist = min(np.linalg.norm(d), np.linalg.norm(d - self.moved_px)) / size
         return bool(dist <= config.reach_base_boxes + config.max_speed_boxes_s * self.unseen_s)
-
-
-def _at_edge(xywh_px: np.ndarray, image_wh_px: tuple[int, int], margin_px: float) -> bool:
-    """Does the box reach within ``margin_px`` of the image's edge (or beyond it)?"""
-    x, y, w, h = (float(v) for v in xywh_px)
-    return x < margin_px or y < margin_px or x + w > image_wh_px[0] - margin_px or y + h > image_wh_px[1] - margin_px
 
 
 def _on_live(live_xywh_px: np.ndarray, box_xywh_px: np.ndarray, bar: float) -> bool:
@@ -308,7 +302,7 @@ class ModelPool:
                      else heritage.velocity_px_s if heritage is not None else t.velocity_px_s)
                 lt = LostTarget(model, int(t_ns), np.asarray(t.xywh_px, float), np.asarray(v, float))
                 edge_px = self.config.reacquire.ground_reckoning_edge_px
-                if self._ground is not None and edge_px is not None and _at_edge(lt.xywh_px, model.image_wh_px, edge_px):
+                if self._ground is not None and edge_px is not None and not inside_image(lt.xywh_px, model.image_wh_px, edge_px):
                     lt.put_on_ground(self._ground, model.image_wh_px)
                     if (t.travel_velocity_px_s is None and heritage is not None
                             and heritage.ground_velocity_ne_m_s is not None and lt.ground_ne_m is not None):
