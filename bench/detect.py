@@ -9,7 +9,8 @@ companion runs it). Scored, with the definitions written into the report:
 * **precision / recall** of the vision-only pipeline's confirmed detections against the moving
   vehicles, per frame, by :func:`match_frame` (IoU >= 0.3, one-to-one; vehicles under
   :data:`MIN_SIDE_PX` a side, under :data:`MIN_VISIBILITY` visible or not moving are not
-  demanded, and detections matching only those are ignored);
+  demanded, and detections matching only those are ignored); and again at :data:`STRICT_IOU`
+  (0.5, the tracking benchmarks'): how well the boxes fit;
 * **homography error**: :func:`homography_error_px` of each frame pair's estimate against the
   renderer's exact ground-plane homography, without and with the prior, over all pairs and over
   the fastest-pan pairs (:data:`FAST_PAN_SHARE` of pairs with the largest true image motion);
@@ -69,6 +70,7 @@ from tracking.types import Frame
 
 __all__ = [
     "MATCH_IOU",
+    "STRICT_IOU",
     "MIN_SIDE_PX",
     "MIN_VISIBILITY",
     "FAST_PAN_SHARE",
@@ -92,6 +94,8 @@ __all__ = [
 
 MATCH_IOU = 0.3
 """IoU for a detection to count as a vehicle (loose: corner hulls are smaller than silhouettes)."""
+STRICT_IOU = 0.5
+"""The tracking benchmarks' IoU (CLEAR-MOT's): precision and recall there say how well boxes fit."""
 MIN_SIDE_PX = 6.0
 """Vehicles with a (clipped) box side under this are too small to demand."""
 MIN_VISIBILITY = 0.5
@@ -419,6 +423,7 @@ class SimResult:
     steps: tuple[LowerRateResult, ...] = ()
     miss_causes: dict[str, int] = field(default_factory=dict)  # vision only, by MISS_CAUSES
     fp_causes: dict[str, int] = field(default_factory=dict)  # vision only, by FP_CAUSES
+    counts_strict: MatchCounts = field(default_factory=MatchCounts)  # vision only, at STRICT_IOU
 
     def as_dict(self) -> dict[str, float | int | str | None]:
         d: dict[str, float | int | str | None] = {
@@ -428,6 +433,8 @@ class SimResult:
             "recall": self.counts.recall,
             "precision_prior": self.counts_prior.precision,
             "recall_prior": self.counts_prior.recall,
+            "precision_iou50": self.counts_strict.precision,
+            "recall_iou50": self.counts_strict.recall,
             **{f"{k}": v for k, v in asdict(self.counts).items()},
             "h_err_px": self.h_err_px,
             "h_err_prior_px": self.h_err_prior_px,
@@ -532,7 +539,7 @@ def run_scenario(name: str, seed: int = 0, max_frames: int | None = None, progre
     r_bc = sc.flight.mount.r_body_from_cam()
     size = (sc.width_px, sc.height_px)
     plain, helped = Pipeline(clock=time.thread_time), Pipeline(clock=time.thread_time)
-    counts, counts_prior = MatchCounts(), MatchCounts()
+    counts, counts_prior, counts_strict = MatchCounts(), MatchCounts(), MatchCounts()
     pairs = _PairScores()
     timings: list[dict[str, float]] = []
     miss_causes, fp_causes = dict.fromkeys(MISS_CAUSES, 0), dict.fromkeys(FP_CAUSES, 0)
@@ -550,6 +557,7 @@ def run_scenario(name: str, seed: int = 0, max_frames: int | None = None, progre
         t = f.truth
         elig = eligible_mask(t.xywh_px, t.in_view, t.moving, t.visibility)
         counts = counts + match_frame(a.detections.xywh_px, t.xywh_px, elig)
+        counts_strict = counts_strict + match_frame(a.detections.xywh_px, t.xywh_px, elig, STRICT_IOU)
         seen = a.motion is not None and a.motion.H is not None
         miss, fp = error_causes(a.detections.xywh_px, a.blobs.xywh_px, a.motion.points_cur_px if seen else None,
                                 a.motion.outlier_mask if seen else None, t.xywh_px, t.in_view, elig, min_points)
@@ -567,7 +575,7 @@ def run_scenario(name: str, seed: int = 0, max_frames: int | None = None, progre
     return SimResult(
         name, sc.n_frames, counts, counts_prior, pairs.mean("err"), pairs.mean("err_prior"),
         pairs.mean("err", fast), pairs.mean("err_prior", fast), pairs.mean("motion", fast), pairs.mean("fail"),
-        pairs.mean("fail_prior"), _Timing.of(timings), steps, miss_causes, fp_causes,
+        pairs.mean("fail_prior"), _Timing.of(timings), steps, miss_causes, fp_causes, counts_strict,
     )
 
 
@@ -788,6 +796,9 @@ def render_markdown(sims: Sequence[SimResult], reals: Sequence[RealResult], skip
         "  unmatched demanded vehicles are misses; a left-over detection overlapping (IoU >= 0.3) a",
         "  vehicle that is not demanded (parked, hidden, tiny) is ignored, any other one is a false",
         "  positive (a second box on one vehicle included). Ground truth boxes are whole silhouettes.",
+        f"- **P / R at IoU {STRICT_IOU}**: the same matching at the tracking benchmarks' (CLEAR-MOT's) IoU: how",
+        "  well the boxes fit. A box with IoU 0.3-0.5 (a corner hull on part of a car, a box over two)",
+        "  counts there as a false positive and a miss.",
         "- **H error**: mean distance (px) between where the estimated and the renderer's exact",
         "  ground-plane homography send a 9x7 grid over the image, per frame pair. A pair without an",
         "  estimate counts as the identity (the pipeline then leaves its boxes in place), i.e. its",
@@ -806,14 +817,15 @@ def render_markdown(sims: Sequence[SimResult], reals: Sequence[RealResult], skip
     ]
     if sims:
         out += [
-            "| scenario | frames | precision | recall | P / R with prior | H err px: vision / prior | "
+            f"| scenario | frames | precision | recall | P / R at IoU {STRICT_IOU} | P / R with prior | H err px: vision / prior | "
             "fastest pans: motion px/frame | fastest pans: H err px, vision / prior | no estimate: vision / prior | "
             "motion ms | detect ms | total ms |",
-            "|---|---|---|---|---|---|---|---|---|---|---|---|",
+            "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
         ]
         for r in sims:
             out.append(
                 f"| {r.name} | {r.n_frames} | {_f(r.counts.precision)} | {_f(r.counts.recall)} | "
+                f"{_f(r.counts_strict.precision)} / {_f(r.counts_strict.recall)} | "
                 f"{_f(r.counts_prior.precision)} / {_f(r.counts_prior.recall)} | "
                 f"{_f(r.h_err_px, 3)} / {_f(r.h_err_prior_px, 3)} | {_f(r.fast_motion_px, 1)} | "
                 f"{_f(r.h_err_fast_px, 3)} / {_f(r.h_err_fast_prior_px, 3)} | "

@@ -15,6 +15,7 @@ from bench.detect import (
     FP_CAUSES,
     MISS_CAUSES,
     MatchCounts,
+    STRICT_IOU,
     eligible_mask,
     error_causes,
     fast_pan_mask,
@@ -49,6 +50,10 @@ def test_match_threshold_is_inclusive_and_demanded_vehicles_go_first() -> None:
     # Shifted 5 px: intersection 50, union 150, IoU 1/3 >= 0.3. Shifted 6 px: 40/160 = 0.25.
     assert match_frame(np.array([(5.0, 0.0, 10.0, 10.0)]), a, [True]) == MatchCounts(1, 0, 0, 0)
     assert match_frame(np.array([(6.0, 0.0, 10.0, 10.0)]), a, [True]) == MatchCounts(0, 1, 1, 0)
+    # At the tracking benchmarks' IoU the 1/3 box is a false positive and a miss; 3 px off
+    # (70/130 = 0.54) still fits.
+    assert match_frame(np.array([(5.0, 0.0, 10.0, 10.0)]), a, [True], STRICT_IOU) == MatchCounts(0, 1, 1, 0)
+    assert match_frame(np.array([(3.0, 0.0, 10.0, 10.0)]), a, [True], STRICT_IOU) == MatchCounts(1, 0, 0, 0)
     # A box on an excused vehicle (IoU 1) that also overlaps a demanded one (IoU 1/3) serves
     # the demanded one.
     gt = np.array([(0.0, 0.0, 10.0, 10.0), (5.0, 0.0, 10.0, 10.0)])
@@ -154,7 +159,7 @@ def test_cli_json_on_a_short_run() -> None:
     assert list(res) == ["pan-convoy"]
     r = res["pan-convoy"]
     assert r["n_frames"] == 40
-    for key in ("precision", "recall"):
+    for key in ("precision", "recall", "precision_iou50", "recall_iou50"):
         # No vehicle is in view in the first 40 frames of pan-convoy: undefined, not invented.
         assert key in r and (r[key] is None if r["tp"] + r["fp"] + r["fn"] == 0 else 0 <= r[key] <= 1)
     for key in ("h_err_px", "h_err_prior_px", "h_err_fast_px", "h_err_fast_prior_px"):
