@@ -95,3 +95,21 @@ def test_rotation_only_prior_is_exact_for_a_pure_rotation() -> None:
 def test_bad_telemetry_is_refused_naming_the_field(kwargs: dict, field: str) -> None:
     with pytest.raises(ValueError, match=field):
         TelemetryPose(**kwargs)
+
+
+def test_pixels_above_the_horizon_do_not_map_to_the_ground() -> None:
+    """A camera 50 m up looking 10 degrees below level: its horizon is image row 240 - 554 tan
+    10 deg = 142. Rows under it land in front (the same points as ``apply_homography``), rows
+    above it behind the camera: flagged, and NaN rather than a point on the ground."""
+    from tracking.geometry import apply_homography_in_front, image_to_plane_homography, rotation_body_from_camera
+    from tracking.prior import camera_pose
+
+    k = np.array([[554.0, 0, 320], [0, 554.0, 240], [0, 0, 1]])
+    pose = camera_pose(TelemetryPose(0.0, 0.0, 0.0, 0.0, 0.0, 50.0), rotation_body_from_camera(0.0, np.radians(-10), 0.0))
+    g = image_to_plane_homography(k, pose)
+    pts = np.array([[320.0, 400.0], [100.0, 150.0], [320.0, 135.0], [600.0, 20.0]])
+    xy, front = apply_homography_in_front(g, pts)
+    assert front.tolist() == [True, True, False, False]
+    np.testing.assert_allclose(xy[front], apply_homography(g, pts[front]))
+    assert np.isnan(xy[~front]).all()
+    assert xy[0, 0] > 0 and xy[0, 0] < xy[1, 0]  # north of the camera, the farther row farther

@@ -46,6 +46,7 @@ __all__ = [
     "plane_homography_between",
     "rotation_homography",
     "apply_homography",
+    "apply_homography_in_front",
     "EARTH_RADIUS_M",
     "geodetic_from_ned",
     "ned_from_geodetic",
@@ -271,6 +272,17 @@ def apply_homography(h: np.ndarray, pts_xy: np.ndarray) -> np.ndarray:
     with np.errstate(invalid="ignore", divide="ignore"):
         w = np.where(np.abs(q[:, 2]) > 1e-12, q[:, 2], np.nan)
         return q[:, :2] / w[:, None]
+
+
+def apply_homography_in_front(h: np.ndarray, pts_xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Map (n,2) points through ``h`` and say which land in front (third coordinate > 0); those
+    on or beyond its horizon map to NaN. For the camera-ground mappings, scaled by a positive
+    factor only (:func:`image_to_plane_homography`), the sign says in front of the camera."""
+    p = np.asarray(pts_xy, dtype=float).reshape(-1, 2)
+    q = np.column_stack([p, np.ones(len(p))]) @ np.asarray(h, dtype=float).T
+    front = q[:, 2] > 0
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return q[:, :2] / np.where(front, q[:, 2], np.nan)[:, None], front
 
 
 # --------------------------------------------------------------------------- flat earth

@@ -47,7 +47,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from tracking.learning.cascade import LearnReport, TargetModel
-from tracking.geometry import apply_homography, inside_image, moves_against
+from tracking.geometry import apply_homography, apply_homography_in_front, inside_image, moves_against
 from tracking.kalman import homography_jacobian
 from tracking.learning.config import LearningConfig, ReacquireConfig
 from tracking.learning.experts import iou_with, should_learn
@@ -108,9 +108,8 @@ class LostTarget:
         self.moved_px = self.moved_px + self.velocity_px_s * dt_s
         if image_from_ground is not None and self.ground_ne_m is not None and not self.beyond_horizon:
             ends = np.array([self.ground_ne_m, self.ground_ne_m + self.ground_velocity_ne_m_s * self.unseen_s])
-            q = np.column_stack([ends, np.ones(2)]) @ image_from_ground.T
-            if np.all(q[:, 2] > 0):  # both in front of the camera
-                xy = q[:, :2] / q[:, 2:]
+            xy, front = apply_homography_in_front(image_from_ground, ends)
+            if front.all():
                 self.moved_px = xy[1] - xy[0]
 
     def put_on_ground(self, ground_from_image: np.ndarray, image_wh_px: tuple[int, int]) -> None:
@@ -118,13 +117,13 @@ class LostTarget:
         the derivative at the image point nearest its centre (inside the image, where the
         telemetry's mapping is trusted). Left unset where the centre maps beyond the horizon."""
         c = self.xywh_px[:2] + self.xywh_px[2:] / 2
-        q = ground_from_image @ np.array([c[0], c[1], 1.0])
-        if not q[2] > 0:
+        g, front = apply_homography_in_front(ground_from_image, c)
+        if not front[0]:
             return
         at = np.clip(c, 0.0, np.asarray(image_wh_px, float) - 1.0)
         v = homography_jacobian(ground_from_image, at) @ self.velocity_px_s
         if np.all(np.isfinite(v)):
-            self.ground_ne_m, self.ground_velocity_ne_m_s = q[:2] / q[2], v
+            self.ground_ne_m, self.ground_velocity_ne_m_s = g[0], v
 
     def distance_boxes(self, box_xywh_px: np.ndarray) -> float:
         """Centre distance of ``box_xywh_px`` from where the target would be had it kept its
