@@ -108,6 +108,65 @@ def test_dbscan_labels_are_scikit_learns(pts: list[tuple[float, ...]], eps: floa
         assert np.array_equal(labels, DBSCAN(eps=eps, min_samples=min_samples).fit_predict(x))
 
 
+@settings(max_examples=150, deadline=None)
+@given(
+    pts=st.lists(st.tuples(st.floats(0, 640), st.floats(0, 480), st.floats(-10, 10), st.floats(-10, 10)), max_size=80),
+    eps=st.floats(1, 80),
+    eps_m=st.floats(0.5, 20),
+    min_samples=st.integers(1, 6),
+    fallback=st.booleans(),
+)
+def test_dbscan_labels_with_a_ground_radius_are_dbscan_under_the_max_metric(
+    pts: list[tuple[float, ...]], eps: float, eps_m: float, min_samples: int, fallback: bool
+) -> None:
+    """Neighbours within eps in the features and eps_m on the ground: the estimator's labels
+    under max(|dx| / eps, |dg| / eps_m) <= 1, on the fast path and on the estimator's own
+    (a scikit-learn without ``dbscan_inner``). Ground positions are a perspective view's
+    (0.02-0.2 m per px from the top of the image down). Distances equal to a radius only to
+    rounding are left out, as above."""
+    from sklearn.cluster import DBSCAN
+
+    import tracking.detect as detect
+
+    x = np.array(pts, float).reshape(-1, 4)
+    g = x[:, :2] * (0.2 - 0.18 * x[:, 1:2] / 480)
+    dx = np.sqrt(((x[:, None, :] - x[None, :, :]) ** 2).sum(-1))
+    dg = np.sqrt(((g[:, None, :] - g[None, :, :]) ** 2).sum(-1))
+    assume(not np.isclose(dx, eps, rtol=1e-9, atol=0.0).any() and not np.isclose(dg, eps_m, rtol=1e-9, atol=0.0).any())
+    inner = detect._dbscan_inner
+    try:
+        if fallback:
+            detect._dbscan_inner = None
+        labels = dbscan_labels(x, eps, min_samples, g, eps_m)
+    finally:
+        detect._dbscan_inner = inner
+    assert labels.dtype.kind == "i" and labels.shape == (len(x),)
+    if len(x):
+        d = np.maximum(dx / eps, dg / eps_m)
+        assert np.array_equal(labels, DBSCAN(eps=1.0, min_samples=min_samples, metric="precomputed").fit_predict(d))
+
+
+def test_cars_a_car_length_apart_in_a_far_view_are_apart_on_the_ground() -> None:
+    """Far (0.3 m per px) two cars 17 px apart are 5.1 m apart: one blob by eps_px (20), two
+    with a ground radius of 4.5 m. Near (0.05 m per px) the ground radius never binds, and a
+    corner beyond the mapping's horizon leaves the frame to eps_px alone."""
+    rng = np.random.default_rng(7)
+    pts = np.vstack([blob(rng, (200.0, 200.0, 14.0, 8.0), 6), blob(rng, (231.0, 200.0, 14.0, 8.0), 6)])
+    flow = np.tile([2.0, 0.0], (12, 1))
+    cfg = replace(CFG, ground_eps_m=4.5)
+    alone = cluster_outliers(pts, flow, cfg, SIZE)
+    assert len(alone) == 1
+    far = cluster_outliers(pts, flow, cfg, SIZE, ground_from_image=np.diag([0.3, 0.3, 1.0]))
+    p = CFG.pad_px
+    np.testing.assert_allclose(far.xywh_px[np.argsort(far.xywh_px[:, 0])],
+                               [(200 - p, 200 - p, 14 + 2 * p, 8 + 2 * p), (231 - p, 200 - p, 14 + 2 * p, 8 + 2 * p)])
+    for g in (np.diag([0.05, 0.05, 1.0]), np.array([[0.3, 0, 0], [0, 0.3, 0], [0, -1 / 205, 1.0]])):
+        d = cluster_outliers(pts, flow, cfg, SIZE, ground_from_image=g)
+        np.testing.assert_array_equal(d.xywh_px, alone.xywh_px)
+    off = cluster_outliers(pts, flow, CFG, SIZE, ground_from_image=np.diag([0.3, 0.3, 1.0]))  # off by default
+    np.testing.assert_array_equal(off.xywh_px, alone.xywh_px)
+
+
 def test_dbscan_labels_of_two_blobs_and_a_stray() -> None:
     x = np.array([[0, 0], [3, 0], [0, 3], [100, 100], [103, 100], [100, 103], [50, 50]], float)
     assert dbscan_labels(x, 5.0, 3).tolist() == [0, 0, 0, 1, 1, 1, -1]
@@ -655,7 +714,8 @@ def test_fragment_settings_are_validated_by_name() -> None:
                        ("merge_flow_rel", -0.1), ("merge_min_contrast", float("inf")), ("split_convoys", 0),
                        ("split_min_gap_px", 0.0), ("split_min_ground_px", float("nan")), ("split_ground_tol", -0.1),
                        ("split_flow_min_px", 0.0), ("split_flow_min_px", float("inf")), ("split_flow_ratio", -1.0),
-                       ("split_flow_min_points", 0), ("split_flow_min_points", 2.5)):
+                       ("split_flow_min_points", 0), ("split_flow_min_points", 2.5), ("ground_eps_m", 0.0),
+                       ("ground_eps_m", float("nan")), ("ground_eps_m", "4")):
         with pytest.raises(ValueError, match=f"DetectConfig.{field}"):
             DetectConfig(**{field: bad})
     for bad in (0, 2.5, True):

@@ -105,3 +105,33 @@ def test_an_output_file_that_cannot_be_written_is_refused_before_any_work(tmp_pa
     assert ("does not exist" in err) if "{missing}" in " ".join(args) else ("is a directory" in err)
     assert "frames" not in cap.out + cap.err  # no progress line: refused before tracking began
     assert list(tmp_path.iterdir()) == []
+
+
+def test_the_priors_ground_mapping_reaches_the_clustering() -> None:
+    """busy's first frames seen from 100 m (3.7 px/m: eps_px 20 spans 5.4 m): with
+    ``ground_eps_m`` the telemetry prior's ground mapping cuts frame 1's blobs differently; a
+    prior without one (no position) leaves them as with it off."""
+    import dataclasses
+
+    from tracking.pipeline import PipelineConfig
+    from tracking.prior import telemetry_prior
+
+    sc = scenarios.build("busy", seed=0, n_frames=2)
+    sim, tel = Simulator(sc), telemetry_at_frames(sc)
+    r_bc = sc.flight.mount.r_body_from_cam()
+    base = PipelineConfig(learning=None)
+    on = dataclasses.replace(base, detect=dataclasses.replace(base.detect, ground_eps_m=4.5))
+    frames = [Frame(k, r.t_ns, r.image_bgr) for k, r in enumerate(map(sim.render, range(2)))]
+    full = telemetry_prior(sim.k, r_bc, tel[0], tel[1])
+    assert full.ground_from_image is not None
+    bare = HomographyPrior(full.H, confident=True)
+
+    def blobs(config: PipelineConfig, prior: HomographyPrior) -> np.ndarray:
+        pipe = Pipeline(config)
+        pipe.step(frames[0])
+        return pipe.step(frames[1], prior).blobs.xywh_px
+
+    off = blobs(base, full)
+    assert len(off) > 10
+    assert not np.array_equal(blobs(on, full), off)
+    np.testing.assert_array_equal(blobs(on, bare), off)

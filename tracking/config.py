@@ -134,6 +134,17 @@ class DetectConfig:
     # (two cars passing at 1 px/frame each differ by 2 px/frame -> 30 at 15, beyond eps); higher
     # also splits one car whose corners' flow is noisy (LK error ~0.3 px -> 4.5 at 15).
     flow_weight: float = 15.0
+    # With the frame's image-to-ground mapping (telemetry with a position), two corners are DBSCAN
+    # neighbours only if also within this distance on the ground (m); None: image only. eps_px
+    # is sized by the corner spacing (10 px cells), which is in px, so it stays; but where the
+    # view is far (an oblique view's top, a high flight) 20 px spans 5-10 m and joins cars a car
+    # length apart. Never widens eps_px (4.5 m is 20 px at 4.4 px/m; occlusion's near lanes,
+    # 5-9 px/m, keep theirs). Off: at 4.5 detection gains everywhere (bench.detect's matching,
+    # seeds 0-1: pan-convoy P/R 0.961/0.868 -> 0.970/0.894, busy 0.769/0.566 -> 0.791/0.570,
+    # orbit R 0.689 -> 0.698, the others equal), but the tracker tuned to today's blobs loses
+    # on orbit (MOTA summed over 4 seeds 1.892 -> 1.793) and swaps convoy look-alikes on
+    # pan-convoy seeds 0 and 2 (0 -> 1 and 3) while gaining on busy (1.590 -> 1.795).
+    ground_eps_m: float | None = None
     # Padding around the members' bounding box: corners sit inside the object's outline.
     pad_px: float = 2.0
     # Grow boxes to the motion-compensated difference around them: matches silhouettes, not
@@ -324,6 +335,9 @@ class DetectConfig:
         for n in ("flow_weight", "pad_px", "border_margin_px", "refine_margin_px", "refine_diff_min", "refine_misreg_px",
                   "refine_fit_speed_px"):
             _require(self, n, getattr(self, n) >= 0, ">= 0")
+        _require(self, "ground_eps_m", self.ground_eps_m is None or (
+            isinstance(self.ground_eps_m, numbers.Real) and math.isfinite(self.ground_eps_m)
+            and self.ground_eps_m > 0), "None or a finite number > 0")
         _require(self, "merge_fragments", isinstance(self.merge_fragments, bool), "a bool")
         _require(self, "split_convoys", isinstance(self.split_convoys, bool), "a bool")
         for n in ("split_min_gap_px", "split_min_ground_px", "split_ground_tol"):

@@ -42,7 +42,7 @@ except ImportError:  # a scikit-learn that moved it: the estimator, slower on sm
     _dbscan_inner = None
 
 from tracking.config import DetectConfig
-from tracking.geometry import apply_homography
+from tracking.geometry import apply_homography, apply_homography_in_front
 from tracking.types import Detections, MotionEstimate
 
 __all__ = [
@@ -805,7 +805,8 @@ def _drop_sliding(labels: np.ndarray, flow: np.ndarray, structure: np.ndarray, c
     return np.where(clustered, new_id[np.maximum(labels, 0)], -1)
 
 
-def dbscan_labels(x: np.ndarray, eps: float, min_samples: int) -> np.ndarray:
+def dbscan_labels(x: np.ndarray, eps: float, min_samples: int, ground_m: np.ndarray | None = None,
+                  eps_m: float | None = None) -> np.ndarray:
     """scikit-learn's DBSCAN labels of the rows of ``x`` (Euclidean), -1 for noise.
 
     The same labels as ``DBSCAN(eps, min_samples).fit_predict(x)`` (tests/test_detect.py checks
@@ -817,21 +818,45 @@ def dbscan_labels(x: np.ndarray, eps: float, min_samples: int) -> np.ndarray:
     motion + detection budget). Without ``dbscan_inner`` (a scikit-learn that moved it), the
     estimator: a k-d tree, not brute force, whose radius search runs on an OpenMP pool whose
     waiting threads cost ~10 ms per call on a loaded CPU.
+
+    Given each row's ``ground_m`` position (n, 2) and ``eps_m``, rows are neighbours only when
+    also within ``eps_m`` of each other there: DBSCAN under the metric max(|dx| / eps,
+    |dground| / eps_m) with radius 1 (what the estimator gets, precomputed, without ``dbscan_inner``).
     """
     x = np.ascontiguousarray(x, float)
     if len(x) == 0:
         return np.zeros(0, np.intp)
+    both = ground_m is not None and eps_m is not None
     if _dbscan_inner is None:
         with sklearn.config_context(assume_finite=True, skip_parameter_validation=True):
-            return DBSCAN(eps=eps, min_samples=min_samples, algorithm="kd_tree").fit_predict(x)
+            if not both:
+                return DBSCAN(eps=eps, min_samples=min_samples, algorithm="kd_tree").fit_predict(x)
+            g = np.asarray(ground_m, float)
+            d = np.maximum(np.linalg.norm(x[:, None] - x[None], axis=2) / eps,
+                           np.linalg.norm(g[:, None] - g[None], axis=2) / eps_m)
+            return DBSCAN(eps=1.0, min_samples=min_samples, metric="precomputed").fit_predict(d)
     found = cKDTree(x).query_ball_point(x, eps)
     neighbourhoods = np.empty(len(x), object)
     for i, members in enumerate(found):
         neighbourhoods[i] = np.asarray(members, np.intp)
-    core = np.fromiter((len(m) >= min_samples for m in found), np.uint8, len(found))
+    if both:
+        g = np.asarray(ground_m, float)
+        for i, m in enumerate(neighbourhoods):
+            neighbourhoods[i] = m[np.hypot(*(g[m] - g[i]).T) <= eps_m]
+    core = np.fromiter((len(m) >= min_samples for m in neighbourhoods), np.uint8, len(x))
     labels = np.full(len(x), -1, np.intp)
     _dbscan_inner(core, neighbourhoods, labels)
     return labels
+
+
+def _on_ground(pts: np.ndarray, ground_from_image: np.ndarray | None,
+               config: DetectConfig) -> tuple[np.ndarray | None, float | None]:
+    """The corners' ground positions (m) and ``ground_eps_m``, or (None, None) when not to use
+    them: off, no mapping, or a corner on or beyond the horizon."""
+    if config.ground_eps_m is None or ground_from_image is None:
+        return None, None
+    g, front = apply_homography_in_front(ground_from_image, pts)
+    return (g, config.ground_eps_m) if front.all() and np.isfinite(g).all() else (None, None)
 
 
 def cluster_outliers(
@@ -842,11 +867,15 @@ def cluster_outliers(
     frames: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
     history: Sequence[tuple[np.ndarray, np.ndarray]] = (),
     structure: np.ndarray | None = None,
+    ground_from_image: np.ndarray | None = None,
 ) -> Detections:
     """DBSCAN on outlier corners → filtered boxes.
 
     Features are the positions plus ``flow_weight`` × the residual flow (px/frame), so with a
-    weight two adjacent cars moving apart separate. Given ``frames`` and ``merge_fragments``,
+    weight two adjacent cars moving apart separate. Given this frame's ``ground_from_image``
+    (pixels → ground m) and ``ground_eps_m``, neighbours must also be that close on the ground
+    (:func:`dbscan_labels`); not when a corner maps beyond the horizon (no ground there to
+    measure). Given ``frames`` and ``merge_fragments``,
     a bland vehicle's fragments are then joined (:func:`_merge_fragments`; unclustered corners
     too). Box = members' bounding box padded by
     ``pad_px``, clipped to the (w, h) image, then (given ``frames`` = (grey_prev, grey_cur,
@@ -870,7 +899,7 @@ def cluster_outliers(
     if len(pts) < config.min_points:
         return _empty()
     feats = pts if config.flow_weight == 0 else np.hstack([pts, config.flow_weight * flow])
-    labels = dbscan_labels(feats, config.eps_px, config.min_points)
+    labels = dbscan_labels(feats, config.eps_px, config.min_points, *_on_ground(pts, ground_from_image, config))
     if frames is not None and config.merge_fragments:
         labels = _merge_fragments(labels, pts, flow, frames[1], config)
     # A shadow's corners move with its vehicle, so they are outliers of the background like the
@@ -924,12 +953,15 @@ def detect_moving(
     grey_prev: np.ndarray | None = None,
     grey_cur: np.ndarray | None = None,
     history: Sequence[tuple[np.ndarray, np.ndarray]] = (),
+    ground_from_image: np.ndarray | None = None,
 ) -> Detections:
     """Cluster a motion estimate's outliers at their current positions (none without ``H``).
 
     With both grey images, boxes are refined by :func:`refine_box` (when ``config.refine``);
     ``history`` (older frames with their homographies to ``grey_cur``, see
-    :func:`refine_boxes`) lets slow blobs be fitted too.
+    :func:`refine_boxes`) lets slow blobs be fitted too. ``ground_from_image`` is the current
+    frame's pixels → ground (m) mapping (``HomographyPrior.ground_from_image``), for
+    ``config.ground_eps_m``.
     """
     if motion.H is None or not motion.outlier_mask.any():
         return _empty()
@@ -937,7 +969,8 @@ def detect_moving(
     p1 = motion.points_cur_px[motion.outlier_mask]
     frames = None if grey_prev is None or grey_cur is None else (grey_prev, grey_cur, motion.H)
     structure = None if motion.structure is None else motion.structure[motion.outlier_mask]
-    return cluster_outliers(p1, p1 - apply_homography(motion.H, p0), config, image_size, frames, history, structure)
+    return cluster_outliers(p1, p1 - apply_homography(motion.H, p0), config, image_size, frames, history, structure,
+                            ground_from_image)
 
 
 @dataclass(frozen=True, slots=True)

@@ -136,7 +136,8 @@ class Pipeline:
             motion = estimate_motion(self._prev_grey, grey, self.config.motion, seed)
             t1 = self._clock()
             history = () if motion.H is None else tuple((g, motion.H @ h_g) for g, h_g in self._older)
-            blobs = detect_moving(motion, self.config.detect, size, self._prev_grey, grey, history)
+            blobs = detect_moving(motion, self.config.detect, size, self._prev_grey, grey, history,
+                                  None if prior is None else prior.ground_from_image)
         h = motion.H if motion is not None else None
         keep = self.config.detect.refine_max_baseline - 1
         self._older = () if h is None or keep == 0 else ((self._prev_grey, h), *history)[:keep]
