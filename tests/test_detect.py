@@ -289,6 +289,14 @@ def test_a_briefly_missed_car_is_carried_on_by_its_own_motion() -> None:
     np.testing.assert_allclose(out.xywh_px, [BOX])
 
 
+@given(st.lists(st.floats(-1e6, 1e6), min_size=1, max_size=6))
+def test_the_candidates_plain_median_is_numpys(v: list[float]) -> None:
+    """The carry's median of a few flows, bit for bit (even counts: the two middle ones' mean)."""
+    from tracking.detect import _median
+
+    assert _median(v) == float(np.median(np.asarray(v)))
+
+
 def test_carry_boxes_maps_corners() -> None:
     scale = np.diag([2.0, 2.0, 1.0])
     carried = carry_boxes(np.array([[10.0, 20.0, 4.0, 6.0]]), scale)

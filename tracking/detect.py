@@ -1000,12 +1000,19 @@ class CandidateSet:
 FLOW_MEMORY = 3
 
 
+def _median(v: list[float]) -> float:
+    """``np.median`` of a few floats (the middle one, or the mean of the two middle ones) in
+    plain Python: for the candidates' 1-3 flows numpy's call costs ~20 us, ~0.5 ms a frame on busy."""
+    v = sorted(v)
+    k = len(v) // 2
+    return v[k] if len(v) % 2 else (v[k - 1] + v[k]) / 2
+
+
 def _carry_flow_px(cand: Candidate) -> tuple[float, float]:
     """The per-axis median of the candidate's remembered flows, (0, 0) with none."""
     if not cand.flows_px:
         return (0.0, 0.0)
-    m = np.median(np.asarray(cand.flows_px, float), axis=0)
-    return (float(m[0]), float(m[1]))
+    return (_median([f[0] for f in cand.flows_px]), _median([f[1] for f in cand.flows_px]))
 
 
 def carry_boxes(xywh_px: np.ndarray, h_prev_to_cur: np.ndarray | None) -> np.ndarray:
