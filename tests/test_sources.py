@@ -98,3 +98,47 @@ def test_sim_source_matches_the_simulator() -> None:
         got = list(src)
     ref = Simulator(scenarios.build("orbit", seed=2, n_frames=3)).render(2)
     assert len(got) == 3 and np.array_equal(got[2].image_bgr, ref.image_bgr) and got[2].t_ns == ref.t_ns
+
+
+def test_a_truncated_video_is_reported_in_the_run_summary_and_keeps_its_frames(tmp_path: Path) -> None:
+    """A video cut short (a half-copied file) decodes as if complete: the frames that are there
+    are tracked and written, and the offline run's and the app's summaries both say how many of
+    the header's frames came; the whole file, or a run stopped by --max-frames, says nothing."""
+    import io
+
+    from companion.app import AppConfig, run_app
+    from companion.run import run_offline
+    from companion.sources import short_video_note
+
+    from sitl import scenarios
+    from sitl.render import Simulator
+
+    sim = Simulator(scenarios.build("occlusion", seed=0, n_frames=60))  # cars in view from the start
+    whole, cut = tmp_path / "whole.avi", tmp_path / "cut.avi"
+    wr = cv2.VideoWriter(str(whole), cv2.VideoWriter_fourcc(*"MJPG"), 30.0, (640, 480))
+    for k in range(60):
+        wr.write(sim.render(k).image_bgr)
+    wr.release()
+    data = whole.read_bytes()
+    cut.write_bytes(data[: len(data) * 3 // 4])
+    with open_source(f"file:{cut}") as src:
+        n_cut = len(list(src))
+        assert src.info.n_frames == 60  # the header still says 60
+    assert 30 <= n_cut <= 50
+
+    def offline(path: Path, **kw) -> tuple[str, np.ndarray]:
+        out = io.StringIO()
+        tracks = tmp_path / f"{path.stem}.csv"
+        assert run_offline(f"file:{path}", tracks_out=tracks, out=out, **kw) == 0
+        rows = np.loadtxt(tracks, delimiter=",", ndmin=2) if tracks.stat().st_size else np.zeros((0, 10))
+        return out.getvalue(), rows
+
+    text, rows = offline(cut)
+    assert f"{n_cut} frames" in text and f"the video ended after {n_cut} of the 60 frames its header declares" in text
+    assert len(rows) and rows[:, 0].max() <= n_cut  # what was there is tracked and written
+    assert "WARNING" not in offline(whole)[0] and "WARNING" not in offline(cut, max_frames=4)[0]
+    out = io.StringIO()
+    assert run_app(AppConfig(source=f"file:{cut}", progress_interval_s=0.0), out=out, install_signal_handlers=False) == 0
+    assert f"the video ended after {n_cut} of the 60 frames" in out.getvalue()
+    # Containers whose counts are estimates may be a frame or two out: not flagged.
+    assert short_video_note(1819, 1821) == "" and short_video_note(900, 1821) != "" and short_video_note(5, None) == ""

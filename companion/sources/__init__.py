@@ -27,7 +27,7 @@ from tracking.types import Frame
 
 from companion.sources.live import LiveCapture, LiveConfig, LiveStatus, open_rtsp, open_v4l2, parse_v4l2
 
-__all__ = ["SourceError", "SourceInfo", "Source", "LiveConfig", "LiveStatus", "open_source", "parse_resize"]
+__all__ = ["SourceError", "SourceInfo", "Source", "LiveConfig", "LiveStatus", "open_source", "parse_resize", "short_video_note"]
 
 _IMAGE_EXT = (".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".pgm", ".ppm")
 
@@ -60,6 +60,19 @@ def parse_resize(text: str | None) -> tuple[int, int] | None:
     if not (16 <= w <= 8192 and 16 <= h <= 8192):
         raise ValueError(f"--resize: width and height must be in [16, 8192], got {w}x{h}")
     return w, h
+
+
+def short_video_note(n_read: int, n_declared: int | None, max_frames: int | None = None) -> str:
+    """The summary's warning when a video file gave out well before the frame count its header
+    declares: the decoder ends a truncated or corrupt file as if it were complete, so without
+    this a half-copied flight video reads as a clean run. A few frames short is not flagged
+    (some containers' counts are estimates from duration x rate)."""
+    if not n_declared or (max_frames is not None and n_read >= max_frames):
+        return ""
+    if n_declared - n_read <= max(2, 0.01 * n_declared):
+        return ""
+    return (f"; WARNING: the video ended after {n_read} of the {n_declared} frames its header declares "
+            "(truncated or corrupt file?)")
 
 
 class Source:
