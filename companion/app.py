@@ -851,8 +851,7 @@ class App:
         errs = f", {s.vision_errors} vision errors (last: {s.last_error})" if s.vision_errors else ""
         recon = f", source reconnected {s.source_reconnects} times" if s.source_reconnects else ""
         unheard = f"; the autopilot was never heard ({self._trouble_at_close})" if s.link_state == "never_heard" else ""
-        info = self.source_info
-        short = short_video_note(s.frames_in, info.n_frames if ended and info is not None and info.kind == "file" else None)
+        short = short_video_note(s.frames_in, self.source_info if ended else None)
         print(f"companion: {s.frames_processed} frames processed, {s.frames_dropped} dropped in {s.elapsed_s:.1f} s{recon}; "
               f"{s.track_ids} confirmed track IDs{errs}{unheard}{short}", file=self._out, flush=True)
         return EXIT_INTERRUPTED if self._interrupted else code

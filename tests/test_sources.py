@@ -8,7 +8,7 @@ import cv2
 import numpy as np
 import pytest
 
-from companion.sources import SourceError, open_source, parse_resize
+from companion.sources import SourceError, SourceInfo, open_source, parse_resize
 
 
 def _frames(n: int, w: int = 96, h: int = 64) -> list[np.ndarray]:
@@ -141,4 +141,8 @@ def test_a_truncated_video_is_reported_in_the_run_summary_and_keeps_its_frames(t
     assert run_app(AppConfig(source=f"file:{cut}", progress_interval_s=0.0), out=out, install_signal_handlers=False) == 0
     assert f"the video ended after {n_cut} of the 60 frames" in out.getvalue()
     # Containers whose counts are estimates may be a frame or two out: not flagged.
-    assert short_video_note(1819, 1821) == "" and short_video_note(900, 1821) != "" and short_video_note(5, None) == ""
+    def file(n: int | None) -> SourceInfo:
+        return SourceInfo("file:x.mp4", "file", 25.0, n, (640, 480))
+
+    assert short_video_note(1819, file(1821)) == "" and short_video_note(900, file(1821)) != ""
+    assert short_video_note(5, file(None)) == "" and short_video_note(5, None) == ""

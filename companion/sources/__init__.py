@@ -62,11 +62,13 @@ def parse_resize(text: str | None) -> tuple[int, int] | None:
     return w, h
 
 
-def short_video_note(n_read: int, n_declared: int | None, max_frames: int | None = None) -> str:
+def short_video_note(n_read: int, info: SourceInfo | None, max_frames: int | None = None) -> str:
     """The summary's warning when a video file gave out well before the frame count its header
-    declares: the decoder ends a truncated or corrupt file as if it were complete, so without
-    this a half-copied flight video reads as a clean run. A few frames short is not flagged
-    (some containers' counts are estimates from duration x rate)."""
+    declares (``info``: the source's, None when it did not end by itself): the decoder ends a
+    truncated or corrupt file as if it were complete, so without this a half-copied flight
+    video reads as a clean run. A few frames short is not flagged (some containers' counts are
+    estimates from duration x rate); other kinds of source declare no count worth checking."""
+    n_declared = info.n_frames if info is not None and info.kind == "file" else None
     if not n_declared or (max_frames is not None and n_read >= max_frames):
         return ""
     if n_declared - n_read <= max(2, 0.01 * n_declared):
