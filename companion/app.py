@@ -60,7 +60,7 @@ from companion.mavlink import (
     TrackPointCommand,
     TrackRectangleCommand,
 )
-from companion.sources import LiveConfig, Source, SourceError, SourceInfo, open_source, short_video_note
+from companion.sources import LiveConfig, Source, SourceError, SourceInfo, open_source
 from companion.telemetry import PriorStatus, TelemetryBuffer, TelemetryBufferConfig, Why, prior_between
 from tracking.geometry import CameraPose, apply_homography, intersection_area, ned_from_geodetic, rot_z
 from tracking.pipeline import Pipeline, PipelineConfig, StepResult
@@ -810,7 +810,6 @@ class App:
             self._close()
             return EXIT_FAILURE
         code = EXIT_OK
-        ended = False  # the source ran out by itself (not stopped, not failed)
         try:
             while not self._stop.is_set():
                 self._drain_commands(self._prev_t_s or 0.0)
@@ -822,7 +821,6 @@ class App:
                         code = EXIT_FAILURE
                         break
                     if frame is None:
-                        ended = True
                         break
                     self._n_in += 1
                     received_s = math.nan
@@ -835,8 +833,6 @@ class App:
                             if self._slot.error is not None:
                                 print(f"companion: source failed: {self._slot.error}", file=self._out)
                                 code = EXIT_FAILURE
-                            else:
-                                ended = True
                             break
                         self._progress()
                         continue
@@ -851,9 +847,9 @@ class App:
         errs = f", {s.vision_errors} vision errors (last: {s.last_error})" if s.vision_errors else ""
         recon = f", source reconnected {s.source_reconnects} times" if s.source_reconnects else ""
         unheard = f"; the autopilot was never heard ({self._trouble_at_close})" if s.link_state == "never_heard" else ""
-        short = short_video_note(s.frames_in, self.source_info if ended else None)
+        notes = "".join(f"; {note}" for note in self._source.notes()) if self._source is not None else ""
         print(f"companion: {s.frames_processed} frames processed, {s.frames_dropped} dropped in {s.elapsed_s:.1f} s{recon}; "
-              f"{s.track_ids} confirmed track IDs{errs}{unheard}{short}", file=self._out, flush=True)
+              f"{s.track_ids} confirmed track IDs{errs}{unheard}{notes}", file=self._out, flush=True)
         return EXIT_INTERRUPTED if self._interrupted else code
 
     def _drain_commands(self, t_s: float) -> None:

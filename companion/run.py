@@ -115,7 +115,7 @@ def run_offline(
     sees each frame as the record holds it (see :func:`logs.recorder.pipeline_image`); a
     ``mcap:`` source replays with its recorded telemetry priors.
     """
-    from companion.sources import open_source, short_video_note
+    from companion.sources import open_source
     from logs.mot import MotTrackWriter
     from sitl.export import Progress
     from tracking.pipeline import Pipeline
@@ -126,10 +126,9 @@ def run_offline(
     n = 0
     ids: set[int] = set()
     coded = None
-    info = None
+    notes: list[str] = []
     try:
         with open_source(uri, resize=resize) as src:
-            info = src.info
             total = src.info.n_frames or 0
             total = min(total, max_frames) if max_frames and total else (max_frames or total)
             progress = Progress(f"tracking {uri}", total) if total else None
@@ -163,6 +162,7 @@ def run_offline(
                 n += 1
                 if progress is not None:
                     progress.update(n)
+            notes = src.notes()
     finally:
         if coded is not None:
             coded.close()
@@ -178,6 +178,6 @@ def run_offline(
         where += f"; flight recorded to {st.path} ({st.bytes_written / 1e6:.1f} MB" + (f", {sum(st.dropped.values())} items dropped" if st.dropped else "") + ")"
         if st.error:
             where += f"; {st.error}"
-    where += short_video_note(n, info, max_frames)
+    where += "".join(f"; {note}" for note in notes)
     print(f"{uri}: {n} frames in {dt:.1f} s ({n / max(dt, 1e-9):.0f} fps), {len(ids)} confirmed targets{where}", file=out)
     return 0

@@ -8,7 +8,7 @@ import cv2
 import numpy as np
 import pytest
 
-from companion.sources import SourceError, SourceInfo, open_source, parse_resize
+from companion.sources import SourceError, open_source, parse_resize
 
 
 def _frames(n: int, w: int = 96, h: int = 64) -> list[np.ndarray]:
@@ -108,7 +108,7 @@ def test_a_truncated_video_is_reported_in_the_run_summary_and_keeps_its_frames(t
 
     from companion.app import AppConfig, run_app
     from companion.run import run_offline
-    from companion.sources import short_video_note
+    from companion.sources import truncation_note
 
     from sitl import scenarios
     from sitl.render import Simulator
@@ -141,8 +141,31 @@ def test_a_truncated_video_is_reported_in_the_run_summary_and_keeps_its_frames(t
     assert run_app(AppConfig(source=f"file:{cut}", progress_interval_s=0.0), out=out, install_signal_handlers=False) == 0
     assert f"the video ended after {n_cut} of the 60 frames" in out.getvalue()
     # Containers whose counts are estimates may be a frame or two out: not flagged.
-    def file(n: int | None) -> SourceInfo:
-        return SourceInfo("file:x.mp4", "file", 25.0, n, (640, 480))
+    assert truncation_note(1819, 1821) is None and truncation_note(900, 1821) is not None
+    assert truncation_note(5, None) is None
 
-    assert short_video_note(1819, file(1821)) == "" and short_video_note(900, file(1821)) != ""
-    assert short_video_note(5, file(None)) == "" and short_video_note(5, None) == ""
+
+def test_a_bad_image_in_a_sequence_costs_its_frame_not_the_run(tmp_path: Path) -> None:
+    """An undecodable image mid-sequence is skipped and one of another size is brought to the
+    first's: the frames after them keep their numbers and times, and the summary names both."""
+    import io
+
+    from companion.run import run_offline
+
+    frames = _frames(12)
+    for k, f in enumerate(frames):
+        cv2.imwrite(str(tmp_path / f"{k:04d}.png"), f)
+    (tmp_path / "0004.png").write_bytes(b"not a png")
+    cv2.imwrite(str(tmp_path / "0007.png"), cv2.resize(frames[7], (48, 32)))
+    with open_source(f"images:{tmp_path}?fps=10") as src:
+        got = list(src)
+        notes = src.notes()
+    assert [f.index for f in got] == [k for k in range(12) if k != 4]
+    assert [f.t_ns for f in got] == [k * 100_000_000 for k in range(12) if k != 4]
+    assert {f.image_bgr.shape for f in got} == {(64, 96, 3)}
+    assert np.array_equal(got[4].image_bgr, frames[5])
+    assert notes == ["1 image(s) could not be decoded and were skipped (0004.png)",
+                     "1 image(s) not 96x64 like the first were resized to it (0007.png)"]
+    out = io.StringIO()
+    assert run_offline(f"images:{tmp_path}", tracks_out=tmp_path / "t.csv", out=out) == 0
+    assert "11 frames" in out.getvalue() and "skipped (0004.png)" in out.getvalue() and "resized to it (0007.png)" in out.getvalue()

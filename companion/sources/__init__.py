@@ -27,7 +27,7 @@ from tracking.types import Frame
 
 from companion.sources.live import LiveCapture, LiveConfig, LiveStatus, open_rtsp, open_v4l2, parse_v4l2
 
-__all__ = ["SourceError", "SourceInfo", "Source", "LiveConfig", "LiveStatus", "open_source", "parse_resize", "short_video_note"]
+__all__ = ["SourceError", "SourceInfo", "Source", "LiveConfig", "LiveStatus", "open_source", "parse_resize", "truncation_note"]
 
 _IMAGE_EXT = (".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".pgm", ".ppm")
 
@@ -62,19 +62,19 @@ def parse_resize(text: str | None) -> tuple[int, int] | None:
     return w, h
 
 
-def short_video_note(n_read: int, info: SourceInfo | None, max_frames: int | None = None) -> str:
-    """The summary's warning when a video file gave out well before the frame count its header
-    declares (``info``: the source's, None when it did not end by itself): the decoder ends a
-    truncated or corrupt file as if it were complete, so without this a half-copied flight
-    video reads as a clean run. A few frames short is not flagged (some containers' counts are
-    estimates from duration x rate); other kinds of source declare no count worth checking."""
-    n_declared = info.n_frames if info is not None and info.kind == "file" else None
-    if not n_declared or (max_frames is not None and n_read >= max_frames):
-        return ""
-    if n_declared - n_read <= max(2, 0.01 * n_declared):
-        return ""
-    return (f"; WARNING: the video ended after {n_read} of the {n_declared} frames its header declares "
+def truncation_note(n_read: int, n_declared: int | None) -> str | None:
+    """The warning for a video file that ran out well before the frame count its header
+    declares: the decoder ends a truncated or corrupt file as if it were complete, so without
+    it a half-copied flight video reads as a clean run. A few frames short is not flagged
+    (some containers' counts are estimates from duration x rate)."""
+    if not n_declared or n_declared - n_read <= max(2, 0.01 * n_declared):
+        return None
+    return (f"WARNING: the video ended after {n_read} of the {n_declared} frames its header declares "
             "(truncated or corrupt file?)")
+
+
+def _listed(names: list[str], most: int = 3) -> str:
+    return ", ".join(names[:most]) + (f" and {len(names) - most} more" if len(names) > most else "")
 
 
 class Source:
@@ -83,17 +83,21 @@ class Source:
     ``status`` (live sources) reports connection health; ``close`` may be called from another
     thread than the one iterating (it then stops the iteration). ``truth(index)`` (simulated
     sources) gives a delivered frame's ground truth; ``prior(index)`` (recorded flights) the
-    telemetry homography prior it was tracked with.
+    telemetry homography prior it was tracked with. ``notes()`` lists what was wrong with the
+    input so far and was got round, for the run's summary: a video that ran out early, images
+    that could not be decoded (skipped) or came at another size (resized).
     """
 
     def __init__(self, info: SourceInfo, frames: Iterator[Frame], close=lambda: None,
-                 status: Callable[[], LiveStatus] | None = None, truth=None, prior=None) -> None:
+                 status: Callable[[], LiveStatus] | None = None, truth=None, prior=None,
+                 notes: Callable[[], list[str]] = list) -> None:
         self.info = info
         self._frames = frames
         self._close = close
         self.status = status
         self.truth = truth
         self.prior = prior
+        self.notes = notes
 
     def __iter__(self) -> Iterator[Frame]:
         return self._frames
@@ -152,6 +156,7 @@ def _open_file(uri: str, body: str, size: tuple[int, int] | None) -> Source:
     fps = fps if np.isfinite(fps) and 0 < fps < 1000 else 25.0
     n = int(cap.get(cv2.CAP_PROP_FRAME_COUNT)) or None
     out_size = size or (first.shape[1], first.shape[0])
+    ended: list[int] = []  # frames read, once the file has run out (not when the reader stopped early)
 
     def frames() -> Iterator[Frame]:
         img, k = first, 0
@@ -162,8 +167,13 @@ def _open_file(uri: str, body: str, size: tuple[int, int] | None) -> Source:
             ok, img = cap.read()
             if not ok:
                 img = None
+        ended.append(k)
 
-    return Source(SourceInfo(uri, "file", fps, n, out_size), frames(), cap.release)
+    def notes() -> list[str]:
+        note = truncation_note(ended[0], n) if ended else None
+        return [] if note is None else [note]
+
+    return Source(SourceInfo(uri, "file", fps, n, out_size), frames(), cap.release, notes=notes)
 
 
 def _image_paths(uri: str, spec: str) -> list[Path]:
@@ -194,16 +204,35 @@ def _open_images(uri: str, body: str, size: tuple[int, int] | None) -> Source:
     first = cv2.imread(str(paths[0]), cv2.IMREAD_COLOR)
     if first is None:
         raise SourceError(uri, f"cannot decode {paths[0].name}")
-    out_size = size or (first.shape[1], first.shape[0])
+    native = (first.shape[1], first.shape[0])
+    out_size = size or native
+    skipped: list[str] = []
+    resized: list[str] = []
 
     def frames() -> Iterator[Frame]:
+        # A bad image in a long sequence costs its frame, not the run: it is skipped (the
+        # frames after it keep their numbers and times), and one of another size is brought to
+        # the first's, so every frame the pipeline sees shares one pixel grid.
         for k, p in enumerate(paths):
             img = first if k == 0 else cv2.imread(str(p), cv2.IMREAD_COLOR)
             if img is None:
-                raise SourceError(uri, f"cannot decode {p.name} (frame {k + 1})")
+                skipped.append(p.name)
+                continue
+            if (img.shape[1], img.shape[0]) != native:
+                resized.append(p.name)
+                img = _resized(img, native)
             yield Frame(k, int(round(k * 1e9 / fps)), _resized(img, size))
 
-    return Source(SourceInfo(uri, "images", fps, len(paths), out_size), frames())
+    def notes() -> list[str]:
+        out = []
+        if skipped:
+            out.append(f"{len(skipped)} image(s) could not be decoded and were skipped ({_listed(skipped)})")
+        if resized:
+            out.append(f"{len(resized)} image(s) not {native[0]}x{native[1]} like the first were resized to it "
+                       f"({_listed(resized)})")
+        return out
+
+    return Source(SourceInfo(uri, "images", fps, len(paths), out_size), frames(), notes=notes)
 
 
 def _open_sim(uri: str, body: str, size: tuple[int, int] | None) -> Source:
