@@ -13,6 +13,7 @@ with the URI and the reason: never a silent fallback.
 from __future__ import annotations
 
 import glob
+import logging
 import os
 import re
 from dataclasses import dataclass
@@ -28,6 +29,8 @@ from tracking.types import Frame
 from companion.sources.live import LiveCapture, LiveConfig, LiveStatus, open_rtsp, open_v4l2, parse_v4l2
 
 __all__ = ["SourceError", "SourceInfo", "Source", "LiveConfig", "LiveStatus", "open_source", "parse_resize", "truncation_note"]
+
+log = logging.getLogger(__name__)
 
 _IMAGE_EXT = (".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".pgm", ".ppm")
 
@@ -217,9 +220,12 @@ def _open_images(uri: str, body: str, size: tuple[int, int] | None) -> Source:
             img = first if k == 0 else cv2.imread(str(p), cv2.IMREAD_COLOR)
             if img is None:
                 skipped.append(p.name)
+                log.warning("%s: cannot decode %s (frame %d): skipped", uri, p.name, k + 1)
                 continue
             if (img.shape[1], img.shape[0]) != native:
                 resized.append(p.name)
+                log.warning("%s: %s is %dx%d, not %dx%d like the first: resized", uri, p.name, img.shape[1],
+                            img.shape[0], *native)
                 img = _resized(img, native)
             yield Frame(k, int(round(k * 1e9 / fps)), _resized(img, size))
 
