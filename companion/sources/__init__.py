@@ -4,8 +4,9 @@
 
 Every source yields :class:`tracking.types.Frame` values in source order with a capture time
 (``t_ns``, the source's own monotonic clock: container timestamps for video, index / fps for
-image sequences and the simulation). Offline sources deliver every frame; the end of the
-input ends the iteration cleanly. Live sources (:mod:`companion.sources.live`) are timed on
+image sequences and the simulation). Offline sources deliver every frame they can decode; the
+end of the input ends the iteration cleanly, and what was wrong with the input on the way (a
+video that ran out early, an image skipped or resized) is in :meth:`Source.notes` and logged. Live sources (:mod:`companion.sources.live`) are timed on
 ``time.monotonic_ns``, never end by themselves and reconnect when lost. An unknown or unopenable source raises :class:`SourceError`
 with the URI and the reason: never a silent fallback.
 """
@@ -226,8 +227,7 @@ def _open_images(uri: str, body: str, size: tuple[int, int] | None) -> Source:
                 resized.append(p.name)
                 log.warning("%s: %s is %dx%d, not %dx%d like the first: resized", uri, p.name, img.shape[1],
                             img.shape[0], *native)
-                img = _resized(img, native)
-            yield Frame(k, int(round(k * 1e9 / fps)), _resized(img, size))
+            yield Frame(k, int(round(k * 1e9 / fps)), _resized(img, out_size))
 
     def notes() -> list[str]:
         out = []
