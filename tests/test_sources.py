@@ -165,7 +165,7 @@ def test_a_bad_image_in_a_sequence_costs_its_frame_not_the_run(tmp_path: Path) -
     assert {f.image_bgr.shape for f in got} == {(64, 96, 3)}
     assert np.array_equal(got[4].image_bgr, frames[5])
     assert notes == ["1 image(s) could not be decoded and were skipped (0004.png)",
-                     "1 image(s) not 96x64 like the first were resized to it (0007.png)"]
+                     "1 image(s) not 96x64 like the first were resized to 96x64 (0007.png)"]
     out = io.StringIO()
     assert run_offline(f"images:{tmp_path}", tracks_out=tmp_path / "t.csv", out=out) == 0
-    assert "11 frames" in out.getvalue() and "skipped (0004.png)" in out.getvalue() and "resized to it (0007.png)" in out.getvalue()
+    assert "11 frames" in out.getvalue() and "skipped (0004.png)" in out.getvalue() and "resized to 96x64 (0007.png)" in out.getvalue()

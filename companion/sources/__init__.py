@@ -234,8 +234,8 @@ def _open_images(uri: str, body: str, size: tuple[int, int] | None) -> Source:
         if skipped:
             out.append(f"{len(skipped)} image(s) could not be decoded and were skipped ({_listed(skipped)})")
         if resized:
-            out.append(f"{len(resized)} image(s) not {native[0]}x{native[1]} like the first were resized to it "
-                       f"({_listed(resized)})")
+            out.append(f"{len(resized)} image(s) not {native[0]}x{native[1]} like the first were resized to "
+                       f"{out_size[0]}x{out_size[1]} ({_listed(resized)})")
         return out
 
     return Source(SourceInfo(uri, "images", fps, len(paths), out_size), frames(), notes=notes)
