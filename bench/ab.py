@@ -13,7 +13,9 @@ scenario and in all, and the clips where the first two differ.
 
 The default clip set is the one the tracker's recent decisions were taken on: out-of-view
 and orbit seeds 0-3, busy 0-7, occlusion 0-15, pan-convoy 0-11 (44 clips, ~25 000 frames;
-about 20 minutes a run on one core once rendered, ~25 GB of cache).
+about 20 minutes a run on one core once rendered, ~25 GB of cache). Two runs at once must
+not render the same clip into one cache: let one run render it first (or split the clips
+between the two processes, as a two-core A/B does).
 """
 
 from __future__ import annotations
