@@ -76,7 +76,8 @@ def _parse_set(text: str) -> tuple[str, object]:
 
 
 def _clip(name: str, seed: int, cache: Path, frames: int | None):
-    """The rendered clip, from the cache or rendered into it (written whole, then renamed)."""
+    """The rendered clip, from the cache or rendered into it (its metadata written last, so a
+    render cut short is redone, not read)."""
     from bench.track import SimClip, render_scenario
     from sitl.scenarios import build
 
