@@ -28,6 +28,7 @@ def test_defaults_are_valid_and_frozen():
     (LearningConfig, "min_var_frac", 1.5, "[0, 1]"),
     (LearningConfig, "max_lessons_per_frame", -1, "0 = no limit"),
     (LearningConfig, "max_births_per_frame", 1.5, "an int >= 0"),
+    (LearningConfig, "birth_on_leaving_edge_px", -1.0, "a finite number >= 0 or None"),
     (ReacquireConfig, "scan_min_similarity", 1.0, "[0, 1)"),
     (ReacquireConfig, "scan_defer_to_nearer", 1, "a bool"),
     (ReacquireConfig, "claim_similarity_margin", -0.1, "a number >= 0"),

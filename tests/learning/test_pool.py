@@ -60,6 +60,42 @@ def test_no_cap_teaches_every_object_target_every_frame() -> None:
     assert sorted(pool.models) == [1, 2, 3]
 
 
+def test_a_track_without_a_model_that_leaves_the_view_is_born_from_its_last_whole_detection() -> None:
+    """A confirmed track whose detections were Resize / Near (never "Object") has no model;
+    with ``birth_on_leaving_edge_px`` (on by default) one is born when it is removed at the border, so it is
+    kept as lost, not when it ends inside the view, and never from a split fragment, a searched
+    box or a tentative track. Nothing is taught from those detections."""
+    rng = np.random.default_rng(2)
+    bg = ground(rng)
+    the_car = car(rng)
+
+    def run(config: LearningConfig, action: TrackAction, state: TrackState = TrackState.CONFIRMED,
+            searched: bool = False, leaves: bool = True) -> ModelPool:
+        pool = ModelPool(config)
+        for k in range(3):
+            xy = (60 + 3 * k, 100)
+            b = tuple(float(v) for v in box(the_car, xy))
+            t = Track(1, state, b, (0.0, 0.0), 1.0, 10, 10, 0, 0.0, action, searched, b)
+            assert pool.update(paste(bg, (the_car, xy)), (t,), (), k * 40_000_000) == {}
+            assert not pool.models  # no model while it lives
+        leaving = dataclasses.replace(t, xywh_px=(bg.shape[1] - 10.0, *t.xywh_px[1:]), action=TrackAction.COAST,
+                                      measured_xywh_px=None)
+        pool.update(bg, (), (leaving if leaves else t,), 3 * 40_000_000)
+        return pool
+
+    on = LearningConfig()  # the default margin
+    for action in (TrackAction.RESIZE, TrackAction.NEAR):
+        assert list(run(LearningConfig(birth_on_leaving_edge_px=None), action).lost) == []
+        pool = run(on, action)
+        assert list(pool.lost) == [1]
+        seen = box(the_car, (66, 100))  # born from the last detection, and it knows the car there
+        assert pool.lost[1].model.similarity(paste(bg, (the_car, (66, 100))), seen) > 0.9
+    assert list(run(on, TrackAction.RESIZE, leaves=False).lost) == []  # removed inside the view
+    assert list(run(on, TrackAction.SPLIT).lost) == []
+    assert list(run(on, TrackAction.RESIZE, searched=True).lost) == []
+    assert list(run(on, TrackAction.RESIZE, state=TrackState.TENTATIVE).lost) == []
+
+
 def _lost_car_pool(config: LearningConfig, rng: np.random.Generator, bg: np.ndarray, the_car: np.ndarray) -> ModelPool:
     """A pool that learnt ``the_car`` for a few frames as track 1, then lost it."""
     pool = ModelPool(config)

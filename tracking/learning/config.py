@@ -468,8 +468,22 @@ class LearningConfig:
     # drops in 600 frames, against 27-45 ms and none with 3 (bench.latency).
     max_lessons_per_frame: int = 3
     max_births_per_frame: int = 1
+    # A confirmed track that never had an "Object" frame has no model, so when it leaves the
+    # view nothing can re-capture it and it comes back under a new ID. With a margin, such a
+    # track whose last box is within that many px of the border when removed is born then,
+    # from its last lone Resize or Near detection (one whole detection, though not an "Object"
+    # hit), and kept as lost. None = off. On bench.ab's 44 clips it changes only busy (MOTA
+    # summed +0.008, ID switches +2) at DetectConfig.split_min_ground_px 4; at 3, whose blobs
+    # come and go more in tight queues, it brings pan-convoy seed 2's car 8 back under its old
+    # ID after 2 s out of view (look-alike switches 1 -> 0; pan-convoy 6 -> 5 over 12 seeds).
+    # Births from those detections while the track lives were worse (IDF1 summed 27.429 ->
+    # 27.234, ID switches 457 -> 480: busy's merged blobs make poor models).
+    birth_on_leaving_edge_px: float | None = 2.0
 
     def __post_init__(self) -> None:
+        _require(self, "birth_on_leaving_edge_px", self.birth_on_leaving_edge_px is None
+                 or (_finite(self.birth_on_leaving_edge_px) and self.birth_on_leaving_edge_px >= 0),
+                 "a finite number >= 0 or None")
         _require(self, "min_var_frac", _finite(self.min_var_frac) and 0 <= self.min_var_frac <= 1, "in [0, 1]")
         _require(self, "seed", _int(self.seed) and self.seed >= 0, "an int >= 0")
         for name in ("max_lessons_per_frame", "max_births_per_frame"):

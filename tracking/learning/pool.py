@@ -53,6 +53,7 @@ from tracking.learning.config import LearningConfig, ReacquireConfig
 from tracking.learning.experts import iou_with, should_learn
 from tracking.learning.patches import PreparedFrame, prepare
 from tracking.learning.search import search_fn
+from tracking.association import TrackAction
 from tracking.tracker import ClaimFn, SearchFn, Track, TrackState
 
 __all__ = ["LostTarget", "ModelPool"]
@@ -191,6 +192,9 @@ class ModelPool:
         # Restored targets without a travel velocity of their own yet (Track.travel_velocity_px_s):
         # their lost state, still carried, whose velocity they keep if lost again.
         self._heritage: dict[int, LostTarget] = {}
+        # Confirmed tracks without a model: the frame and box of their last lone Resize or Near
+        # detection, to be born from if they leave the view (``birth_on_leaving_edge_px``).
+        self._unborn: dict[int, tuple[np.ndarray, np.ndarray]] = {}
 
     def begin_frame(self, h_prev_to_cur: np.ndarray | None, dt_s: float,
                     ground_from_image: np.ndarray | None = None) -> None:
@@ -292,6 +296,8 @@ class ModelPool:
         for t in removed:
             model = self.models.pop(t.id, None)
             heritage = self._heritage.pop(t.id, None)
+            if model is None:
+                model = self._born_leaving(t)
             if model is not None:
                 # Carried on at its travel velocity: the filter's is noisy and slows at the border.
                 # A target restored too recently to have one keeps the one it was lost with: a
@@ -341,6 +347,7 @@ class ModelPool:
             lessons[t.id] = self.models[t.id].learn(grey, np.asarray(t.measured_xywh_px, float), others,
                                                     np.asarray(t.xywh_px, float))
             self._learnt_at[t.id] = self._frame
+        self._note_unborn(grey, tracks)
         seen = {tracks[i].id for i in due}  # taught, born or observed: last box seen this frame
         self._stale = {t.id for t in tracks if t.id in self.models and t.id not in seen and not t.searched}
         for tid in [tid for tid in self._learnt_at if tid not in self.models]:
@@ -350,6 +357,32 @@ class ModelPool:
         return lessons
 
     # ------------------------------------------------------------------ re-capture
+
+    def _note_unborn(self, grey: np.ndarray, tracks: tuple[Track, ...]) -> None:
+        if self.config.birth_on_leaving_edge_px is None:
+            return
+        live = {t.id for t in tracks if t.id not in self.models}
+        for tid in [tid for tid in self._unborn if tid not in live]:
+            del self._unborn[tid]
+        for t in tracks:
+            if (t.id in live and t.state is TrackState.CONFIRMED and t.measured_xywh_px is not None
+                    and not t.searched and t.action in (TrackAction.RESIZE, TrackAction.NEAR)):
+                self._unborn[t.id] = (grey, np.asarray(t.measured_xywh_px, float))  # frames are not reused
+
+    def _born_leaving(self, t: Track) -> TargetModel | None:
+        """The model of a removed track that had none, if it left the view: born from its last
+        whole detection (``birth_on_leaving_edge_px``)."""
+        snap = self._unborn.pop(t.id, None)
+        edge_px = self.config.birth_on_leaving_edge_px
+        if snap is None or edge_px is None:
+            return None
+        grey, box = snap
+        if inside_image(np.asarray(t.xywh_px, float), (grey.shape[1], grey.shape[0]), edge_px):
+            return None  # ended inside the view (timed out): not a target to wait for
+        try:
+            return TargetModel.init(grey, box, self._rng(t.id), self.config)
+        except ValueError:  # box too small or not inside the image
+            return None
 
     def _nearer_lost(self, tid: int, box_xywh_px: np.ndarray, grey: np.ndarray | PreparedFrame) -> bool:
         """Is there another lost target that could be ``box_xywh_px`` (within reach, looking
