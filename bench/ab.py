@@ -176,7 +176,7 @@ def main(argv: list[str] | None = None) -> int:
     r.add_argument("--clips", type=parse_clips, default=parse_clips(DEFAULT_CLIPS),
                    help=f"SCENARIO:SEED or SCENARIO:FIRST-LAST, comma-separated (default {DEFAULT_CLIPS})")
     r.add_argument("--set", dest="sets", type=_parse_set, action="append", default=[],
-                   help="override a PipelineConfig field, e.g. detect.split_min_ground_px=3 (repeatable)")
+                   help="override a PipelineConfig field, e.g. detect.pad_px=3 (repeatable)")
     r.add_argument("--mtd", action="store_true", help="the MTD configuration (learning=None) instead of the full one")
     r.add_argument("--cache", type=Path, default=Path("bench-out/clips"), help="rendered clips (default bench-out/clips)")
     r.add_argument("--frames", type=int, default=None, help="shorten every clip to its first N frames")

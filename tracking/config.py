@@ -248,8 +248,13 @@ class DetectConfig:
     # Shortest link between corners that may be cut: within one vehicle corners lie closer.
     split_min_gap_px: float = 8.0
     # Shortest stretch of ground that parts two vehicles: shorter splits vehicles at a window
-    # or a roof of the road's shade, longer keeps tight queues merged.
-    split_min_ground_px: float = 4.0
+    # or a roof of the road's shade, longer keeps tight queues merged. 3 against 4, full system
+    # over 44 clips (bench.ab's default set, with LearningConfig.birth_on_leaving_edge_px):
+    # IDF1 summed 27.429 -> 27.626, ID switches 457 -> 441, look-alike switches 352 -> 337
+    # (occlusion 99 -> 89, pan-convoy 8 -> 5), MOTA 22.258 -> 22.244 (pan-convoy +0.11,
+    # occlusion -0.12: seeds 4, 5, 9 lose 0.03-0.06); vision-only P / R at IoU 0.5 on seed 0:
+    # busy 0.541 / 0.413 -> 0.543 / 0.416, pan-convoy 0.862 / 0.766 -> 0.864 / 0.772.
+    split_min_ground_px: float = 3.0
     # Ground-like: within this share of the ground's grey level (relative, so a car's body a few
     # levels off the road in dim light is still a car). Higher splits more vehicles whose body
     # is near the road's shade, lower keeps more convoys over textured road merged; 0.16 is the
