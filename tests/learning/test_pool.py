@@ -62,9 +62,9 @@ def test_no_cap_teaches_every_object_target_every_frame() -> None:
 
 def test_a_track_without_a_model_that_leaves_the_view_is_born_from_its_last_whole_detection() -> None:
     """A confirmed track whose detections were Resize / Near (never "Object") has no model;
-    with ``birth_on_leaving_edge_px`` (on by default) one is born when it is removed at the border, so it is
-    kept as lost, not when it ends inside the view, and never from a split fragment, a searched
-    box or a tentative track. Nothing is taught from those detections."""
+    with ``birth_on_leaving_edge_px`` (on by default) one is born when it is removed at the
+    border, so it is kept as lost, not when it ends inside the view, and never from a split
+    fragment, a searched box or a tentative track. Nothing is taught from those detections."""
     rng = np.random.default_rng(2)
     bg = ground(rng)
     the_car = car(rng)

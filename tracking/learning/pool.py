@@ -53,8 +53,7 @@ from tracking.learning.config import LearningConfig, ReacquireConfig
 from tracking.learning.experts import iou_with, should_learn
 from tracking.learning.patches import PreparedFrame, prepare
 from tracking.learning.search import search_fn
-from tracking.association import TrackAction
-from tracking.tracker import ClaimFn, SearchFn, Track, TrackState
+from tracking.tracker import ClaimFn, SearchFn, Track, TrackAction, TrackState
 
 __all__ = ["LostTarget", "ModelPool"]
 
@@ -359,6 +358,7 @@ class ModelPool:
     # ------------------------------------------------------------------ re-capture
 
     def _note_unborn(self, grey: np.ndarray, tracks: tuple[Track, ...]) -> None:
+        """Remember this frame's whole detection of each confirmed track still without a model."""
         if self.config.birth_on_leaving_edge_px is None:
             return
         live = {t.id for t in tracks if t.id not in self.models}
