@@ -562,5 +562,7 @@ def test_a_full_disk_under_tracks_out_does_not_stop_a_realtime_flight(capsys) ->
     assert "Traceback" not in err
     assert err.count(f"cannot write tracks to {_FULL} at frame") == 1
     assert "the flight goes on without --tracks-out" in err
-    done = re.search(r"companion: (\d+) frames processed, (\d+) dropped", err)
-    assert done and int(done.group(1)) + int(done.group(2)) == 100, err
+    # Live, --max-frames counts frames processed (a slow moment of the host may drop some on
+    # the way): all 100 are, though writing the file failed part-way.
+    done = re.search(r"companion: (\d+) frames processed", err)
+    assert done and int(done.group(1)) == 100, err
