@@ -70,7 +70,8 @@ def _build_parser() -> argparse.ArgumentParser:
         "options given on the command line override the file (with --source mcap: its [pipeline] tables are "
         "the replay's configuration)",
     )
-    p.add_argument("--max-frames", type=_positive_int, default=None, metavar="N", help="stop after N frames")
+    p.add_argument("--max-frames", type=_positive_int, default=None, metavar="N",
+                   help="stop after N frames (offline the first N of the source; live N processed, dropped ones not counted)")
     p.add_argument(
         "--mavlink", action="append", default=[], metavar="URL",
         help="MAVLink endpoint as a pymavlink connection string (udpin:HOST:PORT, udpout:, tcp:, tcpin:, serial); "
