@@ -6,9 +6,10 @@ Every source yields :class:`tracking.types.Frame` values in source order with a 
 (``t_ns``, the source's own monotonic clock: container timestamps for video, index / fps for
 image sequences and the simulation). Offline sources deliver every frame they can decode; the
 end of the input ends the iteration cleanly, and what was wrong with the input on the way (a
-video that ran out early, an image skipped or resized) is in :meth:`Source.notes` and logged. Live sources (:mod:`companion.sources.live`) are timed on
-``time.monotonic_ns``, never end by themselves and reconnect when lost. An unknown or unopenable source raises :class:`SourceError`
-with the URI and the reason: never a silent fallback.
+video that ran out early, an image skipped or resized) is in :meth:`Source.notes` and logged.
+Live sources (:mod:`companion.sources.live`) are timed on ``time.monotonic_ns``, never end by
+themselves and reconnect when lost. An unknown or unopenable source raises
+:class:`SourceError` with the URI and the reason: never a silent fallback.
 """
 
 from __future__ import annotations
@@ -215,8 +216,8 @@ def _open_images(uri: str, body: str, size: tuple[int, int] | None) -> Source:
 
     def frames() -> Iterator[Frame]:
         # A bad image in a long sequence costs its frame, not the run: it is skipped (the
-        # frames after it keep their numbers and times), and one of another size is brought to
-        # the first's, so every frame the pipeline sees shares one pixel grid.
+        # frames after it keep their numbers and times), and one of another size than the first
+        # is resized like the rest (to the delivered size), so every frame shares one pixel grid.
         for k, p in enumerate(paths):
             img = first if k == 0 else cv2.imread(str(p), cv2.IMREAD_COLOR)
             if img is None:
